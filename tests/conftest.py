@@ -1,0 +1,28 @@
+"""Test configuration: float64 available, hypothesis tuned for jitted code."""
+
+import jax
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, settings
+
+jax.config.update("jax_enable_x64", True)
+
+settings.register_profile(
+    "se3jax",
+    deadline=None,
+    max_examples=40,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
+settings.load_profile("se3jax")
+
+DTYPES = [np.float32, np.float64]
+
+
+@pytest.fixture(params=DTYPES, ids=["f32", "f64"])
+def dtype(request):
+    return request.param
+
+
+def tol(dtype, f64=1e-10, f32=1e-4):
+    """A tolerance suited to ``dtype``."""
+    return f64 if np.dtype(dtype) == np.float64 else f32
