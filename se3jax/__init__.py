@@ -1,7 +1,28 @@
-"""se3jax: interpolating and optimising rigid-body motions on SE(3), in JAX."""
+"""se3jax: interpolating and optimising rigid-body motions on SE(3), in JAX.
+
+Both methods of Žefran & Kumar, "Two methods for interpolating rigid body
+motions": the bi-invariant exponential-map spline and minimum-acceleration
+motions under a left-invariant metric. Poses are ``(..., 4, 4)`` matrices,
+twists are body twists ordered ``(ω, v)``.
+"""
 
 from se3jax import lie
+from se3jax._expmap import expmap_spline
+from se3jax._geodesic import geodesic_path
+from se3jax._keyframes import Keyframes
+from se3jax._metrics import Klein, LeftInvariant, Metric, ParkBrockett
+from se3jax._trajectory import Trajectory
 
 __version__ = "0.1.0"
 
-__all__ = ["lie"]
+__all__ = [
+    "Keyframes",
+    "Klein",
+    "LeftInvariant",
+    "Metric",
+    "ParkBrockett",
+    "Trajectory",
+    "expmap_spline",
+    "geodesic_path",
+    "lie",
+]

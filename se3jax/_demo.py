@@ -1,0 +1,380 @@
+"""The paper's planar example (Žefran & Kumar §5) and its Figure 1.
+
+A rectangle moves in the plane z = 0 through three keyframes with prescribed
+body twists at the ends. Each available method interpolates the motion; the
+demo prints the energy of every trajectory under the Park–Brockett metric and
+the Klein form, checks the paper's claim that all schemes share the planar
+rotation θ(t) (the clamped cubic spline through the keyframe angles), and draws
+Figure 1: (a) piecewise geodesics, (b) minimum acceleration under Park–Brockett,
+(c) the exp-map spline, (d) minimum acceleration under the Klein form.
+
+The minimum-acceleration panels use ``se3jax.min_accel`` when the package has
+it, and show a placeholder otherwise.
+
+Used by ``se3jax demo`` and ``scripts/figure1.py``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import se3jax as sj
+
+__all__ = [
+    "PANELS",
+    "compute_trajectories",
+    "figure1",
+    "paper_keyframes",
+    "rotation_angle",
+    "rotation_spline",
+    "run_demo",
+    "sample_poses",
+]
+
+#: The paper's keyframes (§5): planar poses ``{θ, x, y}`` at times 0, ½, 1.
+PAPER_POSES = ((0.0, 2.0, 8.0), (-1.0, 12.0, 4.0), (math.pi / 3, 23.0, 10.0))
+PAPER_TIMES = (0.0, 0.5, 1.0)
+#: Planar body twists ``{ω_z, v_x, v_y}`` at the first and last keyframe.
+PAPER_TWIST_START = (-1.0, 3.0, 10.0)
+PAPER_TWIST_END = (2.0, 2.0, 5.0)
+
+#: The rectangle drawn at the body origin, along the body axes (paper units).
+RECT_SIZE = (4.0, 2.0)
+#: How many instants of each motion are drawn.
+N_INSTANTS = 25
+_SUBSTEPS = 16
+
+#: Figure-1 panels in the paper's order: (key of ``trajectories``, title).
+PANELS = (
+    ("geodesic", "(a) piecewise geodesics"),
+    ("min_accel_pb", "(b) minimum acceleration, Park–Brockett"),
+    ("expmap", "(c) exponential-map spline"),
+    ("min_accel_klein", "(d) minimum acceleration, Klein form"),
+)
+_LABELS = {
+    "geodesic": "piecewise geodesics",
+    "min_accel_pb": "min. accel., Park–Brockett",
+    "expmap": "exp-map spline",
+    "min_accel_klein": "min. accel., Klein form",
+}
+_UNAVAILABLE = "not yet available\n(se3jax.min_accel)"
+
+
+def _default_dtype():
+    return jnp.float64 if jax.config.read("jax_enable_x64") else jnp.float32
+
+
+def _planar_pose(theta: float, x: float, y: float) -> np.ndarray:
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array(
+        [[c, -s, 0.0, x], [s, c, 0.0, y], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+    )
+
+
+def _planar_twist(wz: float, vx: float, vy: float) -> np.ndarray:
+    return np.array([0.0, 0.0, wz, vx, vy, 0.0])
+
+
+def paper_keyframes(dtype=None) -> sj.Keyframes:
+    """The keyframes of the paper's example (§5).
+
+    Poses are rotations about z by θ with translation ``(x, y, 0)``; the end
+    twists are the body twists ``(0, 0, ω_z, v_x, v_y, 0)``.
+
+    Args:
+        dtype: float dtype of the arrays; default float64 when JAX has x64
+            enabled, float32 otherwise.
+
+    Returns:
+        a :class:`se3jax.Keyframes` with n = 3.
+    """
+    dtype = _default_dtype() if dtype is None else dtype
+    poses = np.stack([_planar_pose(*p) for p in PAPER_POSES])
+    return sj.Keyframes(
+        jnp.asarray(poses, dtype),
+        jnp.asarray(PAPER_TIMES, dtype),
+        jnp.asarray(_planar_twist(*PAPER_TWIST_START), dtype),
+        jnp.asarray(_planar_twist(*PAPER_TWIST_END), dtype),
+    )
+
+
+def compute_trajectories(kf: sj.Keyframes) -> dict[str, sj.Trajectory]:
+    """Every available method on ``kf``, keyed as in :data:`PANELS`.
+
+    The minimum-acceleration motions are included only when ``se3jax`` has
+    ``min_accel`` (Park–Brockett α = β = 1 with the default solver, the Klein
+    form with ``solver="newton"``).
+    """
+    trajs = {
+        "geodesic": eqx.filter_jit(sj.geodesic_path)(kf),
+        "expmap": eqx.filter_jit(sj.expmap_spline)(kf, chart="global"),
+    }
+    if hasattr(sj, "min_accel"):
+        trajs["min_accel_pb"] = sj.min_accel(kf, sj.ParkBrockett(1.0, 1.0))
+        trajs["min_accel_klein"] = sj.min_accel(kf, sj.Klein(), solver="newton")
+    return {key: trajs[key] for key, _ in PANELS if key in trajs}
+
+
+@eqx.filter_jit
+def _energies(traj: sj.Trajectory):
+    """Energy under Park–Brockett (α = β = 1) and under the Klein form."""
+    return traj.energy(sj.ParkBrockett(1.0, 1.0)), traj.energy(sj.Klein())
+
+
+@eqx.filter_jit
+def _poses_on_grid(traj: sj.Trajectory, t0, t1, n: int):
+    return traj.pose(jnp.linspace(t0, t1, n, dtype=traj.knots.dtype))
+
+
+def _grid_size(n_instants: int) -> int:
+    # A fine grid on which every drawn instant is a grid point.
+    return (n_instants - 1) * _SUBSTEPS + 1
+
+
+def sample_poses(traj: sj.Trajectory, kf: sj.Keyframes, n_instants: int = N_INSTANTS):
+    """Times and poses of ``traj`` on a fine grid over the keyframe span.
+
+    The grid has ``(n_instants − 1)·16 + 1`` points, so every 16th is one of
+    the ``n_instants`` equally spaced instants the figure draws (one jitted
+    evaluation serves the figure and the rotation check).
+
+    Returns:
+        ``(t, poses)`` as NumPy arrays, shapes ``(m,)`` and ``(m, 4, 4)``.
+    """
+    t0, t1 = kf.times[0], kf.times[-1]
+    n = _grid_size(n_instants)
+    poses = np.asarray(_poses_on_grid(traj, t0, t1, n))
+    return np.linspace(float(t0), float(t1), n), poses
+
+
+def rotation_angle(poses) -> np.ndarray:
+    """Planar rotation angle θ of ``(m, 4, 4)`` poses, unwrapped along the axis."""
+    poses = np.asarray(poses)
+    return np.unwrap(np.arctan2(poses[..., 1, 0], poses[..., 0, 0]))
+
+
+def rotation_spline(kf: sj.Keyframes, t) -> np.ndarray:
+    """The clamped cubic spline through the keyframe angles θᵢ at tᵢ, end slopes ω_z.
+
+    The paper's claim (§5) is that in the planar case every scheme's rotation
+    is this curve. Keyframe angles are unwrapped; the end slopes are the z
+    components of the end body twists (zero where an end twist is None).
+    """
+    tk = np.asarray(kf.times, dtype=np.float64)
+    y = rotation_angle(kf.poses)
+    m_start = 0.0 if kf.twist_start is None else float(kf.twist_start[2])
+    m_end = 0.0 if kf.twist_end is None else float(kf.twist_end[2])
+    h = np.diff(tk)
+    d = np.diff(y) / h
+    n = tk.shape[0]
+    # Slopes m_i from C² continuity at interior knots (clamped ends).
+    A = np.zeros((n, n))
+    b = np.zeros(n)
+    A[0, 0], b[0] = 1.0, m_start
+    A[-1, -1], b[-1] = 1.0, m_end
+    for i in range(1, n - 1):
+        A[i, i - 1] = 1.0 / h[i - 1]
+        A[i, i] = 2.0 * (1.0 / h[i - 1] + 1.0 / h[i])
+        A[i, i + 1] = 1.0 / h[i]
+        b[i] = 3.0 * (d[i - 1] / h[i - 1] + d[i] / h[i])
+    m = np.linalg.solve(A, b)
+    t = np.asarray(t, dtype=np.float64)
+    k = np.clip(np.searchsorted(tk, t, side="right") - 1, 0, n - 2)
+    s = (t - tk[k]) / h[k]
+    h00 = 2 * s**3 - 3 * s**2 + 1
+    h10 = s**3 - 2 * s**2 + s
+    h01 = -2 * s**3 + 3 * s**2
+    h11 = s**3 - s**2
+    return h00 * y[k] + h10 * h[k] * m[k] + h01 * y[k + 1] + h11 * h[k] * m[k + 1]
+
+
+def _rectangle(poses) -> np.ndarray:
+    """Corners ``(m, 5, 2)`` (closed) of the rectangle at each pose, in the plane."""
+    a, b = RECT_SIZE[0] / 2, RECT_SIZE[1] / 2
+    corners = np.array([[a, b], [-a, b], [-a, -b], [a, -b], [a, b]])
+    poses = np.asarray(poses)
+    R, p = poses[..., :2, :2], poses[..., :2, 3]
+    return np.einsum("mij,kj->mki", R, corners) + p[:, None, :]
+
+
+def figure1(
+    path,
+    trajectories: Mapping[str, sj.Trajectory],
+    keyframes: sj.Keyframes,
+    n_instants: int = N_INSTANTS,
+) -> Path:
+    """Draw the paper's Figure 1 to a PNG.
+
+    One panel per entry of :data:`PANELS`, in the paper's order; a panel whose
+    key is missing from ``trajectories`` shows a "not yet available" note. Each
+    panel draws the rectangle (``RECT_SIZE``, centred at the body origin, along
+    the body axes) at ``n_instants`` equally spaced times, the keyframe
+    rectangles shaded, with equal aspect and the same limits on every panel.
+
+    Args:
+        path: where to write the PNG.
+        trajectories: ``{panel key: Trajectory}``, keys from :data:`PANELS`.
+        keyframes: the keyframes the trajectories interpolate.
+        n_instants: rectangles drawn per motion.
+
+    Returns:
+        the path written.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    if n_instants < 2:
+        raise ValueError(f"figure1: n_instants must be at least 2, got {n_instants}")
+    known = {key for key, _ in PANELS}
+    unknown = set(trajectories) - known
+    if unknown:
+        raise ValueError(
+            f"figure1: unknown trajectory keys {sorted(unknown)}; expected some of "
+            f"{[key for key, _ in PANELS]}"
+        )
+
+    key_rects = _rectangle(keyframes.poses)
+    drawn = {}
+    for key, traj in trajectories.items():
+        _, poses = sample_poses(traj, keyframes, n_instants)
+        drawn[key] = _rectangle(poses[::_SUBSTEPS]), poses[:, :2, 3]
+
+    # Common limits: everything drawn on any panel, plus a margin.
+    pts = np.concatenate(
+        [key_rects.reshape(-1, 2)]
+        + [np.concatenate([r.reshape(-1, 2), o]) for r, o in drawn.values()]
+    )
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    margin = 0.06 * float(np.max(hi - lo))
+    xlim = (lo[0] - margin, hi[0] + margin)
+    ylim = (lo[1] - margin, hi[1] + margin)
+
+    fig = Figure(figsize=(12, 7.4), dpi=130, layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(2, 2, sharex=True, sharey=True).ravel()
+    for ax, (key, title) in zip(axes, PANELS, strict=True):
+        for rect in key_rects:
+            ax.fill(
+                rect[:, 0],
+                rect[:, 1],
+                facecolor="0.72",
+                edgecolor="0.15",
+                lw=1.2,
+                zorder=1,
+            )
+        if key in drawn:
+            rects, origin = drawn[key]
+            ax.plot(
+                origin[:, 0],
+                origin[:, 1],
+                color="tab:red",
+                lw=0.9,
+                ls="--",
+                alpha=0.7,
+                zorder=3,
+            )
+            for rect in rects:
+                ax.plot(rect[:, 0], rect[:, 1], color="navy", lw=0.7, zorder=2)
+        else:
+            ax.text(
+                0.5,
+                0.8,
+                _UNAVAILABLE,
+                transform=ax.transAxes,
+                ha="center",
+                va="center",
+                fontsize=13,
+                color="0.35",
+                style="italic",
+                bbox={"boxstyle": "round,pad=0.6", "fc": "white", "ec": "0.6"},
+                zorder=4,
+            )
+        ax.set_xlim(*xlim)
+        ax.set_ylim(*ylim)
+        ax.set_aspect("equal")
+        ax.set_title(title, fontsize=12)
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
+        ax.tick_params(labelsize=9)
+        ax.label_outer()
+        ax.grid(True, color="0.9", lw=0.6)
+        ax.set_axisbelow(True)
+    fig.suptitle(
+        "Žefran & Kumar, Figure 1: a 4 × 2 rectangle through three keyframes (shaded), "
+        f"drawn at {n_instants} instants; dashed: path of the body origin",
+        fontsize=10,
+    )
+    path = Path(path)
+    fig.savefig(path, format="png")
+    return path
+
+
+def run_demo(output: str) -> int:
+    """Run the paper's example: print energies and θ deviations, write Figure 1.
+
+    Enables float64 in JAX (a process-wide setting) before computing.
+
+    Args:
+        output: path of the PNG to write.
+
+    Returns:
+        0 (the exit status).
+    """
+    jax.config.update("jax_enable_x64", True)
+    kf = paper_keyframes(jnp.float64)
+    trajs = compute_trajectories(kf)
+    energies = {key: [float(e) for e in _energies(traj)] for key, traj in trajs.items()}
+    na = "not yet available"
+
+    print("Žefran & Kumar §5: the planar example, keyframes at t = 0, 1/2, 1")
+    print()
+    w = max(len(label) for label in _LABELS.values()) + 2
+    columns = ("Park–Brockett (α=β=1)", "Klein form¹")
+    header = f"{'energy ∫⟨A, A⟩ dt':<{w}}" + "".join(f"{c:>24}" for c in columns)
+    print(header)
+    print("─" * len(header))
+    for key, _ in PANELS:
+        cells = [f"{e:.6g}" for e in energies[key]] if key in trajs else [na] * 2
+        print(f"{_LABELS[key]:<{w}}" + "".join(f"{c:>24}" for c in cells))
+    print("─" * len(header))
+    print(
+        "¹ ⟨A, A⟩_Klein = 2 A_ω·A_v, and planar motions have A_ω ∥ z ⟂ A_v: the Klein "
+        "energy of every planar motion is identically 0."
+    )
+    print(
+        "  (The piecewise geodesics' energy counts the smooth segments only; its "
+        "twist jumps at t = 1/2.)"
+    )
+    print()
+
+    print(
+        "rotation: max |θ(t) − θ_spline(t)| on [0, 1], θ_spline the clamped cubic "
+        "spline\nthrough (0, 0), (1/2, −1), (1, π/3) with end slopes −1, 2. The paper: "
+        "every scheme\nhas this rotation (not the geodesic path, which ignores the end "
+        "twists)."
+    )
+    for key, _ in PANELS:
+        if key in trajs:
+            t, poses = sample_poses(trajs[key], kf)
+            dev = np.max(np.abs(rotation_angle(poses) - rotation_spline(kf, t)))
+            cell = f"{dev:.3e}"
+        else:
+            cell = na
+        print(f"  {_LABELS[key]:<{w}}{cell:>20}")
+    for key, traj in trajs.items():
+        conv = traj.info.get("converged")
+        if conv is not None and not bool(np.all(np.asarray(conv))):
+            print(f"  warning: {_LABELS[key]}: the solver reports no convergence")
+    print()
+
+    path = figure1(output, trajs, kf)
+    print(f"wrote {path}")
+    return 0

@@ -1,0 +1,133 @@
+"""Trajectory: the common result type, a piecewise ``G_k exp(ξ_k(t − τ_k))``.
+
+Every method in se3jax returns its curve in one representation: knots
+``τ_0 < … < τ_K``, and on each piece ``[τ_k, τ_{k+1}]`` a base pose ``G_k`` and
+a cubic ``ξ_k(s) = c₀ + c₁ s + c₂ s² + c₃ s³`` in ℝ⁶ (exp-map coordinates), so
+that ``γ(t) = G_k exp(ξ_k(t − τ_k))``. The exp-map spline in the global chart
+has one base ``A₁`` and ``c₀ = ξ_i``; the local chart, the piecewise geodesic
+and the Hermite minimum-acceleration elements have ``G_k`` the pose at τ_k and
+``c₀ = 0``.
+
+Derivatives are exact: the body twist is ``V = Φ(ξ) ξ̇`` and its rate
+``V̇ = Φ(ξ) ξ̈ + DΦ(ξ)[ξ̇] ξ̇``, the directional derivative taken by forward-mode
+autodiff through the closed-form Φ.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float
+
+from se3jax._metrics import Metric
+from se3jax._se3 import dexp, exp
+
+__all__ = ["Trajectory"]
+
+
+class Trajectory(eqx.Module):
+    """A C⁰–C² curve on SE(3) as piecewise ``G_k exp(ξ_k(t − τ_k))``.
+
+    Attributes:
+        knots: ``(K+1,)`` (K1 = K + 1) increasing piece boundaries (keyframe times or finer).
+        bases: ``(K, 4, 4)`` base pose of each piece.
+        coeffs: ``(K, 4, 6)`` cubic coefficients ``c₀..c₃`` of each piece.
+        info: a dict of solver diagnostics (arrays), e.g. ``iterations``,
+            ``converged``; empty for closed-form methods.
+        method: the name of the method that produced it (static).
+
+    Outside ``[knots[0], knots[-1]]`` the end pieces' polynomials are
+    extrapolated.
+    """
+
+    knots: Float[Array, " K1"]  # leading space: a shape, not a forward reference
+    bases: Float[Array, "K 4 4"]
+    coeffs: Float[Array, "K 4 6"]
+    info: dict = eqx.field(default_factory=dict)
+    method: str = eqx.field(static=True, default="")
+
+    def _locate(self, t: ArrayLike):
+        t = jnp.asarray(t, dtype=self.knots.dtype)
+        k = jnp.clip(
+            jnp.searchsorted(self.knots, t, side="right") - 1,
+            0,
+            self.knots.shape[0] - 2,
+        )
+        return k, t - self.knots[k]
+
+    def _coords(self, t: ArrayLike):
+        """ξ, ξ̇, ξ̈ at t, and the piece index."""
+        k, s = self._locate(t)
+        c = self.coeffs[k]  # (..., 4, 6)
+        s_ = s[..., None]
+        xi = c[..., 0, :] + s_ * (
+            c[..., 1, :] + s_ * (c[..., 2, :] + s_ * c[..., 3, :])
+        )
+        dxi = c[..., 1, :] + s_ * (2 * c[..., 2, :] + 3 * s_ * c[..., 3, :])
+        ddxi = 2 * c[..., 2, :] + 6 * s_ * c[..., 3, :]
+        return k, xi, dxi, ddxi
+
+    def pose(self, t: ArrayLike) -> Float[Array, "*t 4 4"]:
+        """Pose γ(t), shape ``(*t.shape, 4, 4)``."""
+        k, xi, _, _ = self._coords(t)
+        return self.bases[k] @ exp(xi)
+
+    def twist(self, t: ArrayLike) -> Float[Array, "*t 6"]:
+        """Body twist ``γ(t)⁻¹ γ̇(t)``, ``(ω, v)``, shape ``(*t.shape, 6)``."""
+        _, xi, dxi, _ = self._coords(t)
+        return jnp.einsum("...ij,...j->...i", dexp(xi), dxi)
+
+    def twist_rate(self, t: ArrayLike) -> Float[Array, "*t 6"]:
+        """Time derivative of the body twist, shape ``(*t.shape, 6)``."""
+        _, xi, dxi, ddxi = self._coords(t)
+        return _twist_and_rate(xi, dxi, ddxi)[1]
+
+    def twist_and_rate(self, t: ArrayLike):
+        """``(twist(t), twist_rate(t))`` sharing one evaluation of Φ."""
+        _, xi, dxi, ddxi = self._coords(t)
+        return _twist_and_rate(xi, dxi, ddxi)
+
+    def energy(self, metric: Metric, points_per_piece: int = 16) -> Float[Array, ""]:
+        """``∫ ⟨A, A⟩_W dt`` over ``[knots[0], knots[-1]]``, A the covariant acceleration.
+
+        Gauss–Legendre quadrature on every piece; each piece is analytic, so
+        16 points give ~1e-12 relative accuracy for pieces that turn by up to a
+        few radians (raise ``points_per_piece`` for longer pieces).
+
+        Args:
+            metric: the metric W (``ParkBrockett``, ``Klein``, ``LeftInvariant``).
+            points_per_piece: quadrature points per piece (static).
+
+        Returns:
+            scalar energy (may be negative for the indefinite Klein form).
+        """
+        x, w = np.polynomial.legendre.leggauss(points_per_piece)
+        dt = self.knots.dtype
+        x, w = jnp.asarray(x, dt), jnp.asarray(w, dt)
+        a, b = self.knots[:-1, None], self.knots[1:, None]
+        h = b - a
+        t = a + 0.5 * h * (x + 1)  # (K, q)
+        V, Vd = self.twist_and_rate(t)
+        A = metric.covariant_accel(V, Vd)
+        return jnp.sum(0.5 * h * w * metric.inner(A, A))
+
+    @property
+    def t0(self) -> Float[Array, ""]:
+        """Start time."""
+        return self.knots[0]
+
+    @property
+    def t1(self) -> Float[Array, ""]:
+        """End time."""
+        return self.knots[-1]
+
+
+def _twist_and_rate(xi, dxi, ddxi):
+    Phi, dPhi = jax.jvp(dexp, (xi,), (dxi,))
+    V = jnp.einsum("...ij,...j->...i", Phi, dxi)
+    Vd = jnp.einsum("...ij,...j->...i", Phi, ddxi) + jnp.einsum(
+        "...ij,...j->...i", dPhi, dxi
+    )
+    return V, Vd

@@ -1,0 +1,89 @@
+"""Shared problem generators for the interpolation tests."""
+
+import numpy as np
+
+import se3jax as sj
+
+
+def planar(theta, x, y):
+    T = np.eye(4)
+    c, s = np.cos(theta), np.sin(theta)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:2, 3] = [x, y]
+    return T
+
+
+def paper_keyframes(dtype=np.float64):
+    """The paper's planar example (§5): body twists (ω, v) = (0, 0, ω_z, v_x, v_y, 0)."""
+    P = np.stack([planar(0, 2, 8), planar(-1, 12, 4), planar(np.pi / 3, 23, 10)])
+    V1 = np.array([0, 0, -1, 3, 10, 0.0])
+    V2 = np.array([0, 0, 2, 2, 5, 0.0])
+    times = np.array([0, 0.5, 1.0])
+    return sj.Keyframes(
+        P.astype(dtype), times.astype(dtype), V1.astype(dtype), V2.astype(dtype)
+    )
+
+
+def random_keyframes(
+    seed,
+    n=4,
+    max_rel_angle=1.5,
+    spread=2.0,
+    twists=True,
+    dtype=np.float64,
+    cumulative=True,
+):
+    """A random spatial keyframe set; consecutive relative rotations below max_rel_angle.
+
+    With ``cumulative=False`` every pose is the first one times a random motion
+    rotating less than max_rel_angle/2, so all stay within the global chart.
+    """
+    rng = np.random.default_rng(seed)
+    poses = []
+    T = sj.lie.exp(np.concatenate([rng.normal(size=3), rng.normal(size=3) * spread]))
+    T = T0 = np.asarray(T)
+    for _ in range(n):
+        poses.append(T)
+        ax = rng.normal(size=3)
+        ax /= np.linalg.norm(ax)
+        ang = rng.uniform(0.2, 1.0) * max_rel_angle
+        step = np.concatenate([ang * ax, rng.normal(size=3) * spread])
+        if cumulative:
+            T = T @ np.asarray(sj.lie.exp(step))
+        else:
+            T = T0 @ np.asarray(sj.lie.exp(step * 0.5))
+    times = np.cumsum(np.concatenate([[0.0], rng.uniform(0.3, 1.0, size=n - 1)]))
+    ts = tw = None
+    if twists:
+        ts, tw = rng.normal(size=6), rng.normal(size=6)
+    cast = lambda a: None if a is None else np.asarray(a, dtype)  # noqa: E731
+    return sj.Keyframes(
+        np.stack(poses).astype(dtype), times.astype(dtype), cast(ts), cast(tw)
+    )
+
+
+def piece_limits(traj, k, side):
+    """(pose, twist, twist_rate) of piece k exactly at its left (side=0) or right end."""
+    from se3jax._trajectory import _twist_and_rate
+
+    c = traj.coeffs[k]
+    s = 0.0 if side == 0 else float(traj.knots[k + 1] - traj.knots[k])
+    xi = c[0] + s * c[1] + s**2 * c[2] + s**3 * c[3]
+    dxi = c[1] + 2 * s * c[2] + 3 * s**2 * c[3]
+    ddxi = 2 * c[2] + 6 * s * c[3]
+    V, Vd = _twist_and_rate(xi, dxi, ddxi)
+    return np.asarray(traj.bases[k] @ sj.lie.exp(xi)), np.asarray(V), np.asarray(Vd)
+
+
+def spinning_keyframes(n=20, turns=5, dtype=np.float64):
+    """A body spinning ``turns`` full turns about a tilted axis while translating."""
+    axis = np.array([0.3, -0.5, 1.0])
+    axis /= np.linalg.norm(axis)
+    times = np.linspace(0.0, 4.0, n)
+    poses = []
+    for t in times:
+        ang = 2 * np.pi * turns * t / times[-1]
+        T = np.array(sj.lie.exp(np.concatenate([ang * axis, [0.0, 0.0, 0.0]])))
+        T[:3, 3] = [np.cos(t), 0.5 * t, np.sin(2 * t)]
+        poses.append(T)
+    return sj.Keyframes(np.stack(poses).astype(dtype), times.astype(dtype))

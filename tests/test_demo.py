@@ -1,0 +1,157 @@
+"""The ``se3jax demo`` command, its Figure-1 picture and scripts/figure1.py."""
+
+import math
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import se3jax as sj
+from se3jax import _demo
+from se3jax._cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+MIN_PNG_BYTES = 20_000
+_NUMBER = re.compile(
+    r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|nan|inf", re.IGNORECASE
+)
+
+
+def _check_png(path: Path) -> None:
+    assert path.is_file()
+    data = path.read_bytes()
+    assert data[:8] == PNG_SIGNATURE
+    assert len(data) > MIN_PNG_BYTES
+    # IHDR: width and height of a real picture, not a stub.
+    width, height = (
+        int.from_bytes(data[16:20], "big"),
+        int.from_bytes(data[20:24], "big"),
+    )
+    assert width >= 600 and height >= 400
+
+
+def _table_rows(out: str) -> dict[str, list[str]]:
+    """The energy table's rows: method label -> its two cells."""
+    rows = {}
+    for key, _ in _demo.PANELS:
+        label = _demo._LABELS[key]
+        lines = [ln for ln in out.splitlines() if ln.startswith(label)]
+        assert len(lines) == 1, f"no single table row for {label!r}"
+        rows[key] = lines[0][len(label) :].split()
+    return rows
+
+
+def _check_energy_table(out: str, available: set[str]) -> None:
+    assert "Park–Brockett" in out and "Klein" in out
+    assert "identically 0" in out  # the footnote on planar Klein energies
+    for key, cells in _table_rows(out).items():
+        if key in available:
+            assert len(cells) == 2, cells
+            for cell in cells:
+                assert _NUMBER.fullmatch(cell), cell
+                assert math.isfinite(float(cell)), cell
+            pb, klein = map(float, cells)
+            assert pb > 0
+            assert abs(klein) < 1e-6 * max(pb, 1.0)
+        else:
+            assert "not yet available" in " ".join(cells)
+
+
+def test_demo_command(tmp_path, capsys):
+    out_png = tmp_path / "fig.png"
+    assert main(["demo", "-o", str(out_png)]) == 0
+    _check_png(out_png)
+    out = capsys.readouterr().out
+    available = {"geodesic", "expmap"}
+    if hasattr(sj, "min_accel"):
+        available |= {"min_accel_pb", "min_accel_klein"}
+    for label in _demo._LABELS.values():
+        assert label in out
+    _check_energy_table(out, available)
+    assert str(out_png) in out
+
+
+def test_demo_with_all_four_panels(tmp_path, capsys, monkeypatch):
+    # Stand-in for the minimum-acceleration solver: the demo must draw and
+    # tabulate all four methods once se3jax has one, with no change.
+    def fake_min_accel(kf, metric, solver=None):
+        return sj.expmap_spline(kf)
+
+    monkeypatch.setattr(sj, "min_accel", fake_min_accel, raising=False)
+    out_png = tmp_path / "fig.png"
+    assert _demo.run_demo(str(out_png)) == 0
+    _check_png(out_png)
+    out = capsys.readouterr().out
+    assert "not yet available" not in out
+    _check_energy_table(out, {key for key, _ in _demo.PANELS})
+
+
+def test_paper_keyframes():
+    kf = _demo.paper_keyframes(np.float64)
+    assert kf.n == 3
+    np.testing.assert_allclose(kf.times, [0.0, 0.5, 1.0])
+    np.testing.assert_allclose(_demo.rotation_angle(kf.poses), [0.0, -1.0, math.pi / 3])
+    np.testing.assert_allclose(
+        np.asarray(kf.poses)[:, :2, 3], [[2, 8], [12, 4], [23, 10]]
+    )
+    np.testing.assert_allclose(kf.twist_start, [0, 0, -1, 3, 10, 0])
+    np.testing.assert_allclose(kf.twist_end, [0, 0, 2, 2, 5, 0])
+
+
+def test_rotation_spline_is_clamped_cubic():
+    kf = _demo.paper_keyframes(np.float64)
+    t = np.asarray(kf.times)
+    np.testing.assert_allclose(
+        _demo.rotation_spline(kf, t), [0.0, -1.0, math.pi / 3], atol=1e-12
+    )
+    eps = 1e-6
+    slope = (
+        _demo.rotation_spline(kf, t + eps) - _demo.rotation_spline(kf, t - eps)
+    ) / (2 * eps)
+    np.testing.assert_allclose(slope[[0, 2]], [-1.0, 2.0], atol=1e-6)
+    # C²: second derivative continuous at the interior knot.
+    h = 1e-4
+    left = _demo.rotation_spline(kf, np.array([0.5 - 2 * h, 0.5 - h, 0.5]))
+    right = _demo.rotation_spline(kf, np.array([0.5, 0.5 + h, 0.5 + 2 * h]))
+    d2l = (left[2] - 2 * left[1] + left[0]) / h**2
+    d2r = (right[2] - 2 * right[1] + right[0]) / h**2
+    assert abs(d2l - d2r) < 1e-2
+
+
+def test_figure1_rejects_unknown_keys(tmp_path):
+    kf = _demo.paper_keyframes(np.float64)
+    with pytest.raises(ValueError, match="unknown trajectory keys"):
+        _demo.figure1(tmp_path / "x.png", {"spline": sj.geodesic_path(kf)}, kf)
+
+
+def test_cli_help(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    assert exc.value.code == 0
+    assert "demo" in capsys.readouterr().out
+
+
+def test_cli_no_command_prints_help(capsys):
+    assert main([]) == 0
+    out = capsys.readouterr().out
+    assert "usage:" in out and "demo" in out
+
+
+@pytest.mark.slow
+def test_figure1_script(tmp_path):
+    out_png = tmp_path / "script.png"
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "figure1.py"), "-o", str(out_png)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    _check_png(out_png)
+    assert "exp-map spline" in proc.stdout
+    assert str(out_png) in proc.stdout
