@@ -11,6 +11,7 @@ from se3jax._expmap import expmap_spline
 from se3jax._geodesic import geodesic_path
 from se3jax._keyframes import Keyframes
 from se3jax._metrics import Klein, LeftInvariant, Metric, ParkBrockett
+from se3jax._minaccel import min_accel
 from se3jax._trajectory import Trajectory
 
 __version__ = "0.1.0"
@@ -25,4 +26,5 @@ __all__ = [
     "expmap_spline",
     "geodesic_path",
     "lie",
+    "min_accel",
 ]

@@ -1,0 +1,119 @@
+"""Off-the-shelf optimisers on the same discrete energy: optax L-BFGS, jaxopt LM.
+
+Both work on a flat vector of the free variables, as tangent coordinates
+around the warm start (``g = g₀ exp(δ)``, ``V = V₀ + dV``): the way a JAX user
+would pose the problem by hand. ``"jaxopt-lm"`` builds the dense Jacobian of the
+residual (no banded structure) and is the point of comparison for the banded
+Gauss–Newton; jaxopt is imported here only, so ``import se3jax`` stays quiet.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from se3jax._solvers import Problem, _windows, energy
+
+__all__ = ["solve_external"]
+
+
+def solve_external(
+    p: Problem, state0, num_nodes: int, max_iters: int, tol, solver: str
+):
+    """Minimise with optax L-BFGS or jaxopt Levenberg–Marquardt.
+
+    Args:
+        p: the problem (SPD metric).
+        state0: warm-start state.
+        num_nodes: number of nodes (static).
+        max_iters: iteration cap (static).
+        tol: relative tolerance: stop when ``|∇J| ≤ tol · |∇J(warm start)|``.
+        solver: ``"lbfgs"`` or ``"jaxopt-lm"``.
+
+    Returns:
+        ``(state, info)``.
+    """
+    b = p.scheme.nvar
+    mask = p.mask.reshape(-1)
+    free = jnp.flatnonzero(mask, size=mask.shape[0], fill_value=mask.shape[0])
+    nfree = jnp.sum(mask)
+
+    def to_state(z):
+        x = jnp.zeros(mask.shape[0] + 1, z.dtype).at[free].set(z)[:-1]
+        return p.scheme.retract(state0, x.reshape(num_nodes, b))
+
+    def f(z):
+        return energy(p, to_state(z))
+
+    # Padded slots (beyond nfree) are dummies; they do not enter the energy.
+    z0 = jnp.zeros(mask.shape[0], jax.tree.leaves(p.h)[0].dtype)
+    valid = jnp.arange(mask.shape[0]) < nfree
+    g0 = jax.grad(f)(z0)
+    gtol = tol * jnp.sqrt(jnp.sum(g0 * g0))
+
+    if solver == "lbfgs":
+        opt = optax.lbfgs()
+        vg = optax.value_and_grad_from_state(f)
+
+        def body(c):
+            z, st, it, _ = c
+            v, g = vg(z, state=st)
+            upd, st = opt.update(g, st, z, value=v, grad=g, value_fn=f)
+            z = optax.apply_updates(z, upd) * valid
+            return z, st, it + 1, jnp.sqrt(jnp.sum(g * g))
+
+        def cond(c):
+            _, _, it, gn = c
+            return (it < max_iters) & (gn > gtol)
+
+        init = (
+            z0,
+            opt.init(z0),
+            jnp.asarray(0, jnp.int32),
+            jnp.asarray(jnp.inf, z0.dtype),
+        )
+        z, _, it, _ = jax.lax.while_loop(cond, body, init)
+    else:
+        import jaxopt
+
+        def residual(z):
+            st = to_state(z)
+            local = _windows(p, st)
+            r = jax.vmap(
+                lambda loc, h: p.scheme.element_residual(loc, h, p.metric, p.U)
+            )(local, p.h)
+            return r.reshape(-1)
+
+        lm = jaxopt.LevenbergMarquardt(
+            residual, maxiter=max_iters, tol=1e-300, xtol=0.0, gtol=0.0, jit=True
+        )
+        # jaxopt's own stopping tests are absolute; ours (relative gradient) is
+        # applied through a custom loop over its update so both solvers stop alike.
+        st = lm.init_state(z0)
+
+        def body(c):
+            z, s, it, _ = c
+            z, s = lm.update(z, s)
+            z = z * valid
+            g = jax.grad(f)(z)
+            return z, s, it + 1, jnp.sqrt(jnp.sum(g * g))
+
+        def cond(c):
+            _, _, it, gn = c
+            return (it < max_iters) & (gn > gtol)
+
+        init = (z0, st, jnp.asarray(0, jnp.int32), jnp.asarray(jnp.inf, z0.dtype))
+        z, _, it, _ = jax.lax.while_loop(cond, body, init)
+
+    g = jax.grad(f)(z)
+    gnorm = jnp.sqrt(jnp.sum(g * g))
+    state = to_state(z)
+    return state, {
+        "iterations": it,
+        "converged": (gnorm <= gtol) & jnp.isfinite(gnorm),
+        "energy": f(z),
+        "grad_norm": gnorm,
+        "decrement": jnp.asarray(jnp.nan, z.dtype),
+        "stalled": jnp.asarray(False),
+    }

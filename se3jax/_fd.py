@@ -1,0 +1,150 @@
+"""Finite-difference discretisation (``scheme="fd"``, second order).
+
+Nodes carry poses only. The body twist of step k is the screw's,
+``V_{k+½} = log(g_k⁻¹g_{k+1}) / h_k`` (the same in both end frames, since
+``Ad_{exp Δ} Δ = Δ``). At node k, ``V_k`` is the average of the two
+neighbouring step twists and ``V̇_k`` their difference over the mean step;
+the energy is the trapezoid sum of ``⟨A_k, A_k⟩_W``. A prescribed end twist
+enters through a ghost step whose average with the first step equals it; a
+natural end makes the ghost node a free variable instead.
+
+Each node's residual couples three nodes, so the normal matrix is
+block-pentadiagonal (6x6 blocks), solved after regrouping pairs of nodes.
+The continuous trajectory is the C² local-chart exp-map spline through the
+solved nodes, with the nodal twists at the ends.
+
+Node layout: index 0 and N+2 are ghost nodes, 1..N+1 the real nodes.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float
+
+from se3jax._metrics import Metric
+from se3jax._se3 import exp, inverse, log
+from se3jax._trajectory import Trajectory
+
+__all__ = ["FDScheme"]
+
+
+def _mv(M, x):
+    return jnp.einsum("...ij,...j->...i", M, x)
+
+
+class FDData(NamedTuple):
+    """Per-node (element) data."""
+
+    h_prev: Float[Array, " E"]
+    h_next: Float[Array, " E"]
+    weight: Float[Array, " E"]
+    v_fix: Float[Array, "E 6"]  # prescribed end twist (start or end node)
+    fix_prev: Bool[Array, " E"]  # node 0 with prescribed start twist
+    fix_next: Bool[Array, " E"]  # node N with prescribed end twist
+
+
+class FDScheme:
+    """Element functions of the finite-difference discretisation."""
+
+    nvar = 6
+    width = 3
+    default_samples = 16
+
+    @staticmethod
+    def retract(state, x):
+        return state @ exp(x)
+
+    @staticmethod
+    def retract_local(local, x):
+        return local @ exp(x)
+
+    @staticmethod
+    def windows(state):
+        return jnp.stack([state[:-2], state[1:-1], state[2:]], 1)
+
+    @staticmethod
+    def num_nodes(node_times) -> int:
+        return node_times.shape[0] + 2
+
+    def _va(self, local, d: FDData):
+        g0, g1, g2 = local[0], local[1], local[2]
+        v_prev = log(inverse(g0) @ g1) / d.h_prev
+        v_next = log(inverse(g1) @ g2) / d.h_next
+        # Ghost steps: their average with the neighbouring step is the end twist.
+        v_prev = jnp.where(d.fix_prev, 2 * d.v_fix - v_next, v_prev)
+        v_next = jnp.where(d.fix_next, 2 * d.v_fix - v_prev, v_next)
+        V = 0.5 * (v_prev + v_next)
+        Vd = (v_next - v_prev) / (0.5 * (d.h_prev + d.h_next))
+        return V, Vd, g1[:3, :3]
+
+    def element_energy(self, local, d: FDData, metric: Metric):
+        V, Vd, _ = self._va(local, d)
+        A = metric.covariant_accel(V, Vd)
+        return d.weight * metric.inner(A, A)
+
+    def element_residual(self, local, d: FDData, metric: Metric, U):
+        V, Vd, R = self._va(local, d)
+        A = metric.covariant_accel(V, Vd)
+        r = U.T @ A
+        r = jnp.concatenate([R @ r[:3], R @ r[3:]])
+        return jnp.sqrt(d.weight) * r
+
+    def node_twists(self, state, d: FDData):
+        """Body twist at every real node (for the interpolant's end conditions)."""
+        local = self.windows(state)
+        return jax.vmap(lambda loc, dd: self._va(loc, dd)[0])(local, d)
+
+    # -- problem set-up --------------------------------------------------------
+    def element_lengths(self, node_times, kf):
+        h = jnp.diff(node_times)
+        h_prev = jnp.concatenate([h[:1], h])
+        h_next = jnp.concatenate([h, h[-1:]])
+        weight = 0.5 * (
+            jnp.concatenate([0 * h[:1], h]) + jnp.concatenate([h, 0 * h[:1]])
+        )
+        E = node_times.shape[0]
+        z = jnp.zeros((E, 6), node_times.dtype)
+        fix_prev = jnp.zeros(E, bool)
+        fix_next = jnp.zeros(E, bool)
+        if kf.twist_start is not None:
+            z = z.at[0].set(kf.twist_start)
+            fix_prev = fix_prev.at[0].set(True)
+        if kf.twist_end is not None:
+            z = z.at[-1].set(kf.twist_end)
+            fix_next = fix_next.at[-1].set(True)
+        return FDData(h_prev, h_next, weight, z, fix_prev, fix_next)
+
+    def initial_state(self, kf, warm: Trajectory, node_times, key_idx):
+        g = warm.pose(node_times).at[key_idx].set(kf.poses)
+        h0 = node_times[1] - node_times[0]
+        h1 = node_times[-1] - node_times[-2]
+        v0 = warm.twist(node_times[0]) if kf.twist_start is None else kf.twist_start
+        v1 = warm.twist(node_times[-1]) if kf.twist_end is None else kf.twist_end
+        ghost0 = g[0] @ exp(-h0 * v0)
+        ghost1 = g[-1] @ exp(h1 * v1)
+        return jnp.concatenate([ghost0[None], g, ghost1[None]])
+
+    def free_mask(self, kf, num_nodes, key_idx):
+        m = jnp.ones((num_nodes, 6), bool).at[key_idx + 1].set(False)
+        if kf.twist_start is not None:
+            m = m.at[0].set(False)
+        if kf.twist_end is not None:
+            m = m.at[-1].set(False)
+        return m
+
+    def trajectory(self, state, node_times, info, kf) -> Trajectory:
+        from se3jax._expmap import _local
+        from se3jax._keyframes import Keyframes
+
+        d = self.element_lengths(node_times, kf)
+        V = self.node_twists(state, d)
+        nodes = Keyframes(state[1:-1], node_times, V[0], V[-1])
+        interp = _local(nodes, 8)
+        info = dict(info)
+        info["interpolant_converged"] = interp.info["converged"]
+        return Trajectory(
+            interp.knots, interp.bases, interp.coeffs, info, "min_accel-fd"
+        )

@@ -1,0 +1,215 @@
+"""Minimum-acceleration motions (paper §4): ``min ∫⟨∇_V V, ∇_V V⟩_W dt``.
+
+Posed directly as a discretised energy minimisation on the group: every
+keyframe interval is split into ``samples_per_segment`` equal steps, keyframe
+poses are held fixed, prescribed end twists imposed, and the free node poses
+move by the retraction ``g ← g exp(δ)``. The exp-map spline (local chart) is
+the warm start. See ``_hermite`` / ``_fd`` for the two discretisations and
+``_solvers`` / ``_external`` for the solvers.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from se3jax._checks import check_value, is_concrete
+from se3jax._expmap import _local as _expmap_local
+from se3jax._fd import FDScheme
+from se3jax._hermite import HermiteScheme
+from se3jax._keyframes import Keyframes
+from se3jax._metrics import Klein, LeftInvariant, Metric, ParkBrockett
+from se3jax._solvers import Problem, energy, gauss_newton, hessian_inertia, newton
+
+__all__ = ["SOLVERS", "min_accel"]
+
+SOLVERS = ("gauss-newton", "newton", "lbfgs", "jaxopt-lm")
+_MINIMISERS = ("gauss-newton", "lbfgs", "jaxopt-lm")
+_SCHEMES = {"hermite": HermiteScheme, "fd": FDScheme}
+_DEFAULT_ITERS = {"gauss-newton": 50, "newton": 50, "lbfgs": 2000, "jaxopt-lm": 200}
+
+
+def default_tol(dtype) -> float:
+    """Default relative tolerance: the stopping test is decrement ≤ tol² · energy scale."""
+    return 1e-9 if jnp.finfo(dtype).bits >= 64 else 1e-3
+
+
+def node_times(times, m: int):
+    """``(N+1,)`` node times: each keyframe interval split into m equal steps."""
+    frac = jnp.arange(m, dtype=times.dtype) / m
+    inner = (times[:-1, None] + frac * jnp.diff(times)[:, None]).reshape(-1)
+    return jnp.concatenate([inner, times[-1:]])
+
+
+def _abs_metric(metric: Metric) -> Metric:
+    # |W| (same eigenvectors, absolute eigenvalues): an SPD scale for
+    # convergence tests, also for the indefinite Klein form.
+    if isinstance(metric, ParkBrockett):
+        return ParkBrockett(jnp.abs(metric.alpha), jnp.abs(metric.beta))
+    lam, Q = jnp.linalg.eigh(metric.matrix())
+    return LeftInvariant((Q * jnp.abs(lam)) @ Q.T)
+
+
+def _check_metric(metric: Metric, solver: str) -> None:
+    if not isinstance(metric, Metric):
+        raise ValueError(
+            f"min_accel: metric must be a se3jax metric (ParkBrockett, Klein, "
+            f"LeftInvariant), got {type(metric).__name__}"
+        )
+    if solver in _MINIMISERS and (
+        isinstance(metric, Klein) or metric.definite is False
+    ):
+        raise ValueError(
+            f"min_accel: solver={solver!r} minimises the energy, but the {type(metric).__name__} "
+            "form is indefinite: its critical curves are saddles, not minima. Use "
+            "solver='newton', which finds stationary points (∇J = 0)."
+        )
+
+
+@functools.partial(
+    jax.jit, static_argnames=("scheme_name", "m", "solver", "max_iters", "certify")
+)
+def _solve(kf, metric, tol, *, scheme_name, m, solver, max_iters, certify):
+    dtype = kf.dtype
+    scheme = _SCHEMES[scheme_name]()
+    n = kf.n
+    t_nodes = node_times(kf.times, m)
+    key_idx = jnp.arange(n) * m
+    warm = _expmap_local(kf, 8)
+    state0 = scheme.initial_state(kf, warm, t_nodes, key_idx)
+    mask = scheme.free_mask(kf, scheme.num_nodes(t_nodes), key_idx)
+    h = scheme.element_lengths(t_nodes, kf)
+    W = metric.matrix().astype(dtype)
+    U = jnp.linalg.cholesky(W) if solver in _MINIMISERS else None
+    p = Problem(scheme, metric, h, mask, U)
+    nn = scheme.num_nodes(t_nodes)
+    # Energy scale for the stopping test (|W| so that it is positive for Klein).
+    S = energy(Problem(scheme, _abs_metric(metric), h, mask, None), state0)
+    thr = (tol * tol) * (S + jnp.finfo(dtype).tiny)
+    blocks = None
+    if solver == "gauss-newton":
+        state, info, _ = gauss_newton(p, state0, nn, max_iters, thr)
+    elif solver == "newton":
+        state, info, blocks = newton(p, state0, nn, max_iters, thr)
+    else:
+        from se3jax._external import solve_external
+
+        state, info = solve_external(p, state0, nn, max_iters, tol, solver)
+    if certify or blocks is not None:
+        n_pos, n_neg, n_zero = hessian_inertia(p, state, nn, blocks)
+        info["inertia"] = jnp.stack([n_pos, n_neg, n_zero])
+        info["is_minimum"] = (n_neg == 0) & (n_zero == 0)
+    info["energy"] = energy(p, state)
+    info["warm_start_energy"] = energy(p, state0)
+    return scheme.trajectory(state, t_nodes, info, kf)
+
+
+def min_accel(
+    kf: Keyframes,
+    metric: Metric | None = None,
+    *,
+    scheme: str = "hermite",
+    samples_per_segment: int | None = None,
+    solver: str | None = None,
+    max_iters: int | None = None,
+    tol: float | None = None,
+    certify: bool = True,
+):
+    """Minimum-acceleration motion through keyframes (Žefran & Kumar §4).
+
+    Minimises ``∫ ⟨A, A⟩_W dt``, ``A = V̇ − W⁻¹ ad_Vᵀ W V`` the covariant
+    acceleration of the left-invariant metric W, over curves through every
+    keyframe at its time with the prescribed end twists (a missing end twist is
+    free: a natural end). For the indefinite Klein form it finds the stationary
+    curve (a saddle) with Newton's method.
+
+    Args:
+        kf: one keyframe set (``jax.vmap`` for batches).
+        metric: ``ParkBrockett(α, β)`` (default), ``Klein()`` or ``LeftInvariant(W)``.
+        scheme: ``"hermite"`` (Lie-group cubic Hermite elements, fourth order,
+            default) or ``"fd"`` (finite differences, second order).
+        samples_per_segment: steps per keyframe interval (static; default 4 for
+            hermite, 16 for fd).
+        solver: ``"gauss-newton"`` (default for SPD metrics), ``"newton"``
+            (default for Klein; exact banded Hessian), ``"lbfgs"`` (optax) or
+            ``"jaxopt-lm"`` (jaxopt Levenberg–Marquardt, dense Jacobian).
+        max_iters: iteration cap (static).
+        tol: relative tolerance; the banded solvers stop when the Newton /
+            Gauss–Newton decrement is below ``tol²`` times the warm start's
+            energy under |W| (default 1e-9 in float64, 1e-3 in float32).
+        certify: compute the inertia of the exact Hessian at the solution
+            (``info["inertia"]``, ``info["is_minimum"]``; static). Newton gets it
+            for free; for the other solvers it costs one Hessian evaluation and
+            roughly doubles the compile time, so pass False where it is not needed.
+
+    Returns:
+        a :class:`Trajectory` through every keyframe and every solved node, with
+        ``info``: ``iterations``, ``converged`` (the stopping test really passed),
+        ``energy`` (discrete), ``grad_norm``, ``stalled``, ``inertia`` (of the
+        exact Hessian over the free variables: positive, negative, zero) and
+        ``is_minimum`` (Remark 4.1: that Hessian is positive definite; with
+        ``certify``).
+
+    Raises:
+        ValueError: unknown scheme or solver, bad samples_per_segment, or a
+            minimising solver asked for an indefinite metric.
+    """
+    if not isinstance(kf, Keyframes):
+        raise ValueError(f"min_accel: kf must be a Keyframes, got {type(kf).__name__}")
+    if kf.poses.ndim != 3:
+        raise ValueError(
+            "min_accel: kf must be one keyframe set (poses (n, 4, 4)); got poses "
+            f"{kf.poses.shape} — use jax.vmap(se3jax.min_accel) for a batch"
+        )
+    if metric is None:
+        metric = ParkBrockett()
+    if scheme not in _SCHEMES:
+        raise ValueError(f"min_accel: scheme must be 'hermite' or 'fd', got {scheme!r}")
+    if solver is None:
+        solver = (
+            "newton"
+            if isinstance(metric, Klein) or metric.definite is False
+            else "gauss-newton"
+        )
+    if solver not in SOLVERS:
+        raise ValueError(f"min_accel: solver must be one of {SOLVERS}, got {solver!r}")
+    _check_metric(metric, solver)
+    m = (
+        _SCHEMES[scheme].default_samples
+        if samples_per_segment is None
+        else samples_per_segment
+    )
+    if isinstance(m, bool) or not isinstance(m, int) or m < 1:
+        raise ValueError(
+            f"min_accel: samples_per_segment must be an integer ≥ 1, got {samples_per_segment!r}"
+        )
+    if max_iters is None:
+        max_iters = _DEFAULT_ITERS[solver]
+    if isinstance(max_iters, bool) or not isinstance(max_iters, int) or max_iters < 1:
+        raise ValueError(
+            f"min_accel: max_iters must be an integer ≥ 1, got {max_iters!r}"
+        )
+    tol = default_tol(kf.dtype) if tol is None else tol
+    tol = jnp.asarray(tol, kf.dtype)
+    if solver in _MINIMISERS and not isinstance(metric, ParkBrockett):
+        spd = metric.is_positive_definite()
+        if is_concrete(spd) and not bool(spd):
+            raise ValueError(
+                f"min_accel: solver={solver!r} needs a positive-definite metric; this W "
+                "has a non-positive eigenvalue. Use solver='newton' for stationary points."
+            )
+        metric = check_value(
+            metric, ~spd, "min_accel: the metric W is not positive definite"
+        )
+    return _solve(
+        kf,
+        metric,
+        tol,
+        scheme_name=scheme,
+        m=m,
+        solver=solver,
+        max_iters=max_iters,
+        certify=bool(certify),
+    )

@@ -1,0 +1,299 @@
+"""Banded Gauss–Newton and Newton on a discretised trajectory, in ``lax.while_loop``.
+
+A *scheme* (``_hermite.HermiteScheme``, ``_fd.FDScheme``) describes the problem
+as elements, each coupling ``width`` consecutive nodes with ``nvar`` variables
+per node. Element Jacobians (``vmap`` of ``jacfwd``) or Hessians (``vmap`` of
+``hessian``) are assembled into a block-banded matrix: block-tridiagonal for
+``width = 2``, block-pentadiagonal (regrouped into pairs) for ``width = 3``.
+A block-banded Cholesky (or LDLᵀ for Newton at saddles) solves it in O(N);
+no dense N x N matrix exists anywhere on this path.
+
+Fixed variables (keyframe poses, prescribed end twists) are masked: their rows
+and columns become identity rows with zero right-hand side.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float
+
+from se3jax import _banded as bd
+
+__all__ = ["Problem", "gauss_newton", "hessian_inertia", "newton"]
+
+
+class Problem(NamedTuple):
+    """A discretised trajectory problem (all arrays; the scheme is static)."""
+
+    scheme: object
+    metric: object
+    h: object  # per-element data (leading axis E): step lengths, weights, ...
+    mask: Bool[Array, "Nn b"]  # True where a variable is free
+    U: Float[Array, "6 6"] | None  # W = U Uᵀ (Gauss–Newton only)
+
+
+def _edata_len(p: Problem) -> int:
+    return jax.tree.leaves(p.h)[0].shape[0]
+
+
+def _dtype(p: Problem):
+    return jax.tree.leaves(p.h)[0].dtype
+
+
+def _zeros_local(p: Problem, E: int, dtype):
+    return jnp.zeros((E, p.scheme.width, p.scheme.nvar), dtype)
+
+
+def _windows(p: Problem, state):
+    return p.scheme.windows(state)
+
+
+def energy(p: Problem, state) -> Float[Array, ""]:
+    """Total discrete energy (any metric)."""
+    local = _windows(p, state)
+    return jnp.sum(
+        jax.vmap(lambda loc, h: p.scheme.element_energy(loc, h, p.metric))(local, p.h)
+    )
+
+
+def _assemble(p: Problem, H: Array, gl: Array, num_nodes: int):
+    """Element matrices (E, w·b, w·b) and vectors (E, w·b) → banded blocks + gradient."""
+    w, b = p.scheme.width, p.scheme.nvar
+    E = H.shape[0]
+    H = H.reshape(E, w, b, w, b)
+    gl = gl.reshape(E, w, b)
+    e = jnp.arange(E)
+    g = jnp.zeros((num_nodes, b), H.dtype)
+    D = jnp.zeros((num_nodes, b, b), H.dtype)
+    L1 = jnp.zeros((num_nodes - 1, b, b), H.dtype)
+    for i in range(w):
+        g = g.at[e + i].add(gl[:, i])
+        D = D.at[e + i].add(H[:, i, :, i, :])
+        if i + 1 < w:
+            L1 = L1.at[e + i].add(H[:, i + 1, :, i, :])
+    Ls = [L1]
+    if w == 3:
+        L2 = jnp.zeros((num_nodes - 2, b, b), H.dtype).at[e].add(H[:, 2, :, 0, :])
+        Ls.append(L2)
+    # Masking: fixed variables get identity rows/columns and zero gradient.
+    m = p.mask.astype(H.dtype)
+    g = g * m
+    D = D * m[:, :, None] * m[:, None, :] + jax.vmap(jnp.diag)(1 - m)
+    Ls = [
+        Lk * m[k:, :, None] * m[: m.shape[0] - k, None, :] for k, Lk in enumerate(Ls, 1)
+    ]
+    return D, Ls, g
+
+
+def _solve(D, Ls, rhs, spd: bool):
+    """Solve the banded system; returns (x, ok)."""
+    n = D.shape[0]
+    if len(Ls) == 2:
+        D2, L2b = bd.group_pairs(D, Ls[0], Ls[1])
+        r2 = bd.group_rhs(rhs)
+        if spd:
+            x2, ok = bd.block_tridiag_solve_spd(D2, L2b, r2)
+        else:
+            x2 = bd.block_tridiag_solve(D2, L2b, r2)
+            ok = jnp.all(jnp.isfinite(x2))
+        return bd.ungroup(x2, n), ok
+    if spd:
+        return bd.block_tridiag_solve_spd(D, Ls[0], rhs)
+    x = bd.block_tridiag_solve(D, Ls[0], rhs)
+    return x, jnp.all(jnp.isfinite(x))
+
+
+def _gn_linearize(p: Problem, state, num_nodes: int):
+    local = _windows(p, state)
+    E = _edata_len(p)
+    dtype = _dtype(p)
+
+    def res(x, loc, h):
+        r = p.scheme.element_residual(p.scheme.retract_local(loc, x), h, p.metric, p.U)
+        return r, r
+
+    J, r = jax.vmap(jax.jacfwd(res, has_aux=True))(
+        _zeros_local(p, E, dtype), local, p.h
+    )
+    J = J.reshape(E, r.shape[1], -1)
+    H = jnp.einsum("emi,emj->eij", J, J)
+    gl = jnp.einsum("emi,em->ei", J, r)
+    D, Ls, g = _assemble(p, H, gl, num_nodes)
+    return jnp.sum(r * r), D, Ls, g
+
+
+def _newton_linearize(p: Problem, state, num_nodes: int, with_hessian: bool = True):
+    local = _windows(p, state)
+    E = _edata_len(p)
+    dtype = _dtype(p)
+
+    def en(x, loc, h):
+        return p.scheme.element_energy(p.scheme.retract_local(loc, x), h, p.metric)
+
+    z = _zeros_local(p, E, dtype)
+    e_val, gl = jax.vmap(jax.value_and_grad(en))(z, local, p.h)
+    gl = gl.reshape(E, -1)
+    if with_hessian:
+        H = jax.vmap(jax.hessian(en))(z, local, p.h).reshape(
+            E, gl.shape[1], gl.shape[1]
+        )
+    else:
+        H = jnp.zeros((E, gl.shape[1], gl.shape[1]), dtype)
+    D, Ls, g = _assemble(p, H, gl, num_nodes)
+    return jnp.sum(e_val), D, Ls, g
+
+
+def _damp(D, mu):
+    # Tiny Levenberg term relative to the largest curvature: guards exactly
+    # singular directions without changing the converged point.
+    scale = jnp.max(jnp.abs(jax.vmap(jnp.diagonal)(D)))
+    return D + mu * scale * jnp.eye(D.shape[-1], dtype=D.dtype)
+
+
+class _Carry(NamedTuple):
+    state: object
+    E: Array  # energy at the last linearisation
+    dec: Array  # |gᵀ step| there
+    gnorm: Array  # |g| there
+    it: Array  # steps taken
+    converged: Array
+    stalled: Array
+    D: Array  # banded matrix of the last linearisation (masked)
+    Ls: list
+
+
+def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
+    """Shared loop: linearise; stop if the decrement passes; else solve, backtrack, step.
+
+    The stopping test is evaluated at the state that is returned, so
+    ``converged`` is never claimed for a state that was not tested. One
+    linearisation per iteration (a single copy in the compiled graph).
+    """
+    eps = jnp.finfo(_dtype(p)).eps
+    dtype = _dtype(p)
+
+    def merit(state):
+        if merit_is_grad:  # ½|∇J|² (Newton: the direction descends on it)
+            _, _, _, g = _newton_linearize(p, state, num_nodes, with_hessian=False)
+            return 0.5 * jnp.sum(g * g)
+        if p.U is None:
+            return energy(p, state)
+        local = _windows(p, state)
+        r = jax.vmap(lambda loc, h: p.scheme.element_residual(loc, h, p.metric, p.U))(
+            local, p.h
+        )
+        return jnp.sum(r * r)
+
+    def body(c):
+        Eval, D, Ls, g = linearize(c.state)
+        step, ok = _solve(_damp(D, 100 * eps), Ls, -g, spd)
+        dec = jnp.abs(jnp.sum(g * step))
+        gnorm = jnp.sqrt(jnp.sum(g * g))
+        value = 0.5 * jnp.sum(g * g) if merit_is_grad else Eval
+        converged = (dec <= thr) & jnp.isfinite(dec) & jnp.isfinite(Eval)
+        # Armijo backtracking on the energy (GN) or on ½|g|² (Newton); the
+        # GN slope used is half the energy's, which only makes the test laxer.
+        slope = -2 * value if merit_is_grad else -dec
+        armijo = lambda a, v: v <= value + 1e-4 * a * slope  # noqa: E731
+
+        def ls_cond(s):
+            a, v, k = s
+            return (k < 30) & ~armijo(a, v) & ~converged
+
+        def ls_body(s):
+            a, _, k = s
+            a = a * 0.5
+            v = merit(p.scheme.retract(c.state, a * step))
+            return a, jnp.where(jnp.isfinite(v), v, jnp.inf), k + 1
+
+        v1 = merit(p.scheme.retract(c.state, step))
+        v1 = jnp.where(jnp.isfinite(v1), v1, jnp.inf)
+        alpha, v, _ = jax.lax.while_loop(
+            ls_cond, ls_body, (jnp.asarray(1.0, dtype), v1, 0)
+        )
+        take = armijo(alpha, v) & ok & ~converged
+        new_state = jax.tree.map(
+            lambda a, b: jnp.where(take, a, b),
+            p.scheme.retract(c.state, alpha * step),
+            c.state,
+        )
+        stalled = ~converged & ~take
+        return _Carry(
+            new_state, Eval, dec, gnorm, c.it + take, converged, stalled, D, Ls
+        )
+
+    def cond(c):
+        return (c.it < max_iters) & ~c.converged & ~c.stalled
+
+    inf = jnp.asarray(jnp.inf, dtype)
+    D0, Ls0 = jax.eval_shape(lambda s: linearize(s)[1:3], state0)
+    zeros = lambda a: jnp.zeros(a.shape, a.dtype)  # noqa: E731
+    init = _Carry(
+        state0,
+        inf,
+        inf,
+        inf,
+        jnp.asarray(0, jnp.int32),
+        jnp.asarray(False),
+        jnp.asarray(False),
+        zeros(D0),
+        [zeros(x) for x in Ls0],
+    )
+    c = jax.lax.while_loop(cond, body, init)
+    return (
+        c.state,
+        {
+            "iterations": c.it,
+            "converged": c.converged,
+            "energy": c.E,
+            "grad_norm": c.gnorm,
+            "decrement": c.dec,
+            "stalled": c.stalled,
+        },
+        (c.D, c.Ls),
+    )
+
+
+def gauss_newton(p: Problem, state0, num_nodes: int, max_iters: int, thr):
+    """Gauss–Newton with a banded Cholesky solve and Armijo backtracking.
+
+    Never increases the energy: a step is taken only if it decreases the energy
+    (sufficient decrease along the Gauss–Newton direction). Stops when the
+    Gauss–Newton decrement ``gᵀ(JᵀJ)⁻¹g`` falls below ``thr``.
+    """
+    lin = lambda s: _gn_linearize(p, s, num_nodes)  # noqa: E731
+    return _run(p, state0, num_nodes, max_iters, thr, lin, True, False)
+
+
+def newton(p: Problem, state0, num_nodes: int, max_iters: int, thr):
+    """Newton's method on ∇J = 0 with the exact banded Hessian (LDLᵀ, indefinite ok).
+
+    Globalised by backtracking on the merit ``½|∇J|²`` (the Newton direction is a
+    descent direction for it), so it converges to stationary points, saddles of
+    the indefinite Klein energy included.
+    """
+    lin = lambda s: _newton_linearize(p, s, num_nodes)  # noqa: E731
+    return _run(p, state0, num_nodes, max_iters, thr, lin, False, True)
+
+
+def hessian_inertia(p: Problem, state, num_nodes: int, blocks=None):
+    """Inertia of the exact Hessian over the free variables (paper Remark 4.1).
+
+    ``blocks``: the masked Hessian blocks if already at hand (Newton's last
+    linearisation), else they are computed at ``state``.
+    """
+    if blocks is None:
+        _, D, Ls, _ = _newton_linearize(p, state, num_nodes)
+    else:
+        D, Ls = blocks
+    if len(Ls) == 2:
+        D, L = bd.group_pairs(D, Ls[0], Ls[1])
+        pad = (D.shape[0] * D.shape[1]) - num_nodes * p.scheme.nvar
+    else:
+        L, pad = Ls[0], 0
+    n_pos, n_neg, n_zero = bd.block_tridiag_inertia(D, L)
+    fixed = jnp.sum(~p.mask).astype(jnp.int32) + pad  # identity rows: +1 each
+    return n_pos - fixed, n_neg, n_zero
