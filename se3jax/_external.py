@@ -116,4 +116,5 @@ def solve_external(
         "grad_norm": gnorm,
         "decrement": jnp.asarray(jnp.nan, z.dtype),
         "stalled": jnp.asarray(False),
+        "energy_history": jnp.full((max_iters + 1,), jnp.nan, z.dtype),
     }

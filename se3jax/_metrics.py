@@ -65,16 +65,18 @@ class Metric(eqx.Module):
         Returns:
             ``(..., 6)``.
         """
+        V, Vdot = jnp.asarray(V), jnp.asarray(Vdot)
         W = self.matrix().astype(V.dtype)
         WV = jnp.einsum("ij,...j->...i", W, V)
         return Vdot - jnp.linalg.solve(W, _ad_transpose(V, WV)[..., None])[..., 0]
 
 
 def _ad_transpose(V: Array, X: Array) -> Array:
-    # ad_Vᵀ X with ad_V = [[ω̂, 0], [v̂, ω̂]]:  (ω × X_ω + v × X_v, ω × X_v).
+    # ad_Vᵀ X with ad_V = [[ω̂, 0], [v̂, ω̂]] and ω̂ᵀ = −ω̂:
+    # (−ω × X_ω − v × X_v, −ω × X_v).
     w, v = V[..., :3], V[..., 3:]
     xw, xv = X[..., :3], X[..., 3:]
-    return jnp.concatenate([_cross(w, xw) + _cross(v, xv), _cross(w, xv)], axis=-1)
+    return -jnp.concatenate([_cross(w, xw) + _cross(v, xv), _cross(w, xv)], axis=-1)
 
 
 class ParkBrockett(Metric):
@@ -112,8 +114,9 @@ class ParkBrockett(Metric):
         )
 
     def covariant_accel(self, V: _Twist, Vdot: _Twist) -> _Twist:
+        V, Vdot = jnp.asarray(V), jnp.asarray(Vdot)
         w, v = V[..., :3], V[..., 3:]
-        return Vdot.at[..., 3:].add(_cross(w, v))
+        return jnp.concatenate([Vdot[..., :3], Vdot[..., 3:] + _cross(w, v)], -1)
 
 
 class Klein(Metric):
@@ -141,7 +144,7 @@ class Klein(Metric):
 
     def covariant_accel(self, V: _Twist, Vdot: _Twist) -> _Twist:
         # ad_Vᵀ W V = 0 for the bi-invariant form.
-        return Vdot
+        return jnp.asarray(Vdot)
 
 
 class LeftInvariant(Metric):

@@ -147,7 +147,9 @@ def min_accel(
     Returns:
         a :class:`Trajectory` through every keyframe and every solved node, with
         ``info``: ``iterations``, ``converged`` (the stopping test really passed),
-        ``energy`` (discrete), ``grad_norm``, ``stalled``, ``inertia`` (of the
+        ``energy`` (discrete), ``grad_norm``, ``stalled``, ``energy_history``
+        (the energy at each Gauss–Newton / Newton linearisation, NaN-padded to
+        ``max_iters + 1``), ``inertia`` (of the
         exact Hessian over the free variables: positive, negative, zero) and
         ``is_minimum`` (Remark 4.1: that Hessian is positive definite; with
         ``certify``).

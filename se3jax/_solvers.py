@@ -163,6 +163,7 @@ class _Carry(NamedTuple):
     stalled: Array
     D: Array  # banded matrix of the last linearisation (masked)
     Ls: list
+    history: Array  # (max_iters + 1,) energy at each linearisation, NaN after
 
 
 def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
@@ -221,8 +222,9 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
             c.state,
         )
         stalled = ~converged & ~take
+        history = c.history.at[c.it].set(Eval)
         return _Carry(
-            new_state, Eval, dec, gnorm, c.it + take, converged, stalled, D, Ls
+            new_state, Eval, dec, gnorm, c.it + take, converged, stalled, D, Ls, history
         )
 
     def cond(c):
@@ -241,6 +243,7 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
         jnp.asarray(False),
         zeros(D0),
         [zeros(x) for x in Ls0],
+        jnp.full((max_iters + 1,), jnp.nan, dtype),
     )
     c = jax.lax.while_loop(cond, body, init)
     return (
@@ -252,6 +255,7 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
             "grad_norm": c.gnorm,
             "decrement": c.dec,
             "stalled": c.stalled,
+            "energy_history": c.history,
         },
         (c.D, c.Ls),
     )
