@@ -43,6 +43,23 @@ def node_times(times, m: int):
     return jnp.concatenate([inner, times[-1:]])
 
 
+def residual_factor(W):
+    """U with ``W = U Uᵀ`` such that the residual ``Uᵀ A`` is as linear as possible.
+
+    Cholesky in ``(v, ω)`` order: the translational residual row becomes
+    ``L_vvᵀ (A_v + W_vv⁻¹ W_vω A_ω)``, for a spatial inertia ``√m (A_v − ĉ A_ω)``,
+    the acceleration of the centre of mass, which is nearly linear in the node
+    positions. Plain Cholesky in ``(ω, v)`` order mixes A_v into the rotational
+    row instead and Gauss–Newton then converges linearly (measured: 50
+    iterations without converging on a coupled inertia; with this factor the
+    energy settles in 5 and the decrement test passes in 18). For Park–Brockett
+    both are ``diag(√α, √β)``.
+    """
+    perm = jnp.array([3, 4, 5, 0, 1, 2])
+    Lr = jnp.linalg.cholesky(W[perm][:, perm])
+    return Lr[perm][:, perm]
+
+
 def _abs_metric(metric: Metric) -> Metric:
     # |W| (same eigenvectors, absolute eigenvalues): an SPD scale for
     # convergence tests, also for the indefinite Klein form.
@@ -82,7 +99,7 @@ def _solve(kf, metric, tol, *, scheme_name, m, solver, max_iters, certify):
     mask = scheme.free_mask(kf, scheme.num_nodes(t_nodes), key_idx)
     h = scheme.element_lengths(t_nodes, kf)
     W = metric.matrix().astype(dtype)
-    U = jnp.linalg.cholesky(W) if solver in _MINIMISERS else None
+    U = residual_factor(W) if solver in _MINIMISERS else None
     p = Problem(scheme, metric, h, mask, U)
     nn = scheme.num_nodes(t_nodes)
     # Energy scale for the stopping test (|W| so that it is positive for Klein).

@@ -317,4 +317,22 @@ def test_generic_covariant_acceleration_matches_definition():
     M = rng.normal(size=(6, 6))
     W = M @ M.T + 6 * np.eye(6)
     ref = Vd - np.linalg.solve(W, np.asarray(L.ad(V)).T @ W @ V)
-    np.testing.assert_allclose(sj.LeftInvariant(W).covariant_accel(V, Vd), ref, atol=1e-12)
+    np.testing.assert_allclose(
+        sj.LeftInvariant(W).covariant_accel(V, Vd), ref, atol=1e-12
+    )
+
+
+def test_residual_factor_reproduces_metric():
+    from se3jax._minaccel import residual_factor
+
+    W = sj.LeftInvariant.spatial_inertia(
+        2.0, np.diag([0.3, 0.5, 0.7]), [0.8, -0.4, 0.3]
+    ).W
+    U = residual_factor(W)
+    np.testing.assert_allclose(U @ U.T, W, atol=1e-12)
+    # The translational residual row is √m (A_v − ĉ A_ω): the centre of mass.
+    c = np.array([0.8, -0.4, 0.3])
+    np.testing.assert_allclose(U.T[3:, 3:], np.sqrt(2.0) * np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(
+        U.T[3:, :3], -np.sqrt(2.0) * np.asarray(L.hat(c)), atol=1e-12
+    )
