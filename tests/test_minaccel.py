@@ -1,6 +1,7 @@
 """Minimum-acceleration motions (paper §4): accuracy, invariance, metrics, solvers."""
 
 import functools
+import itertools
 
 import jax
 import jax.numpy as jnp
@@ -48,7 +49,7 @@ def paper_solve(scheme, m, dtype=np.float64, metric="pb", solver=None, certify=F
 
 
 def _orders(errors):
-    return [np.log2(a / b) for a, b in zip(errors[:-1], errors[1:], strict=True)]
+    return [np.log2(a / b) for a, b in itertools.pairwise(errors)]
 
 
 def test_hermite_converges_to_exact_planar_optimum():
@@ -155,8 +156,6 @@ def test_minimisers_refuse_klein():
     for solver in ("gauss-newton", "lbfgs", "jaxopt-lm"):
         with pytest.raises(ValueError, match="solver='newton'"):
             sj.min_accel(paper_keyframes(), sj.Klein(), solver=solver)
-    # The default solver for Klein is Newton.
-    assert sj.min_accel.__defaults__ is None or True
 
 
 def _random_C(seed):
@@ -303,7 +302,7 @@ def test_jit_and_vmap_min_accel():
         single = sj.min_accel(k, samples_per_segment=4, certify=False)
         t = k.times[0] + 0.3
         np.testing.assert_allclose(
-            jax.tree.map(lambda a: a[i], out).pose(t), single.pose(t), atol=1e-9
+            jax.tree.map(lambda a, i=i: a[i], out).pose(t), single.pose(t), atol=1e-9
         )
     # Same shapes again: no recompilation.
     solve(stacked)
