@@ -8,9 +8,6 @@ rotation θ(t) (the clamped cubic spline through the keyframe angles), and draws
 Figure 1: (a) piecewise geodesics, (b) minimum acceleration under Park–Brockett,
 (c) the exp-map spline, (d) minimum acceleration under the Klein form.
 
-The minimum-acceleration panels use ``se3jax.min_accel`` when the package has
-it, and show a placeholder otherwise.
-
 Used by ``se3jax demo`` and ``scripts/figure1.py``.
 """
 
@@ -106,20 +103,19 @@ def paper_keyframes(dtype=None) -> sj.Keyframes:
 
 
 def compute_trajectories(kf: sj.Keyframes) -> dict[str, sj.Trajectory]:
-    """Every available method on ``kf``, keyed as in :data:`PANELS`.
+    """The four methods of Figure 1 on ``kf``, keyed as in :data:`PANELS`.
 
-    The minimum-acceleration motions are included only when ``se3jax`` has
-    ``min_accel`` (Park–Brockett α = β = 1 with the default solver, the Klein
-    form with ``solver="newton"``).
+    Minimum acceleration uses Hermite elements with 8 steps per keyframe
+    interval: Park–Brockett (α = β = 1) by Gauss–Newton, the Klein form's
+    stationary curve by Newton.
     """
     trajs = {
         "geodesic": eqx.filter_jit(sj.geodesic_path)(kf),
         "expmap": eqx.filter_jit(sj.expmap_spline)(kf, chart="global"),
+        "min_accel_pb": sj.min_accel(kf, sj.ParkBrockett(1.0, 1.0), samples_per_segment=8),
+        "min_accel_klein": sj.min_accel(kf, sj.Klein(), solver="newton", samples_per_segment=8),
     }
-    if hasattr(sj, "min_accel"):
-        trajs["min_accel_pb"] = sj.min_accel(kf, sj.ParkBrockett(1.0, 1.0))
-        trajs["min_accel_klein"] = sj.min_accel(kf, sj.Klein(), solver="newton")
-    return {key: trajs[key] for key, _ in PANELS if key in trajs}
+    return {key: trajs[key] for key, _ in PANELS}
 
 
 @eqx.filter_jit

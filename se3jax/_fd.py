@@ -57,9 +57,8 @@ class FDScheme:
     def retract(state, x):
         return state @ exp(x)
 
-    @staticmethod
-    def retract_local(local, x):
-        return local @ exp(x)
+    # A window of nodes retracts like the whole state.
+    retract_local = retract
 
     @staticmethod
     def windows(state):

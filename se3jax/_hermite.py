@@ -61,10 +61,8 @@ class HermiteScheme:
         g, V = state
         return jnp.stack([g[:-1], g[1:]], 1), jnp.stack([V[:-1], V[1:]], 1)
 
-    @staticmethod
-    def retract_local(local, x):
-        g, V = local
-        return g @ exp(x[:, :6]), V + x[:, 6:]
+    # A window of nodes retracts like the whole state.
+    retract_local = retract
 
     # -- one element ---------------------------------------------------------
     def _accel(self, local, h, metric: Metric):

@@ -66,28 +66,12 @@ def test_demo_command(tmp_path, capsys):
     assert main(["demo", "-o", str(out_png)]) == 0
     _check_png(out_png)
     out = capsys.readouterr().out
-    available = {"geodesic", "expmap"}
-    if hasattr(sj, "min_accel"):
-        available |= {"min_accel_pb", "min_accel_klein"}
+    available = {key for key, _ in _demo.PANELS}
+    assert "not yet available" not in out
     for label in _demo._LABELS.values():
         assert label in out
     _check_energy_table(out, available)
     assert str(out_png) in out
-
-
-def test_demo_with_all_four_panels(tmp_path, capsys, monkeypatch):
-    # Stand-in for the minimum-acceleration solver: the demo must draw and
-    # tabulate all four methods once se3jax has one, with no change.
-    def fake_min_accel(kf, metric, solver=None):
-        return sj.expmap_spline(kf)
-
-    monkeypatch.setattr(sj, "min_accel", fake_min_accel, raising=False)
-    out_png = tmp_path / "fig.png"
-    assert _demo.run_demo(str(out_png)) == 0
-    _check_png(out_png)
-    out = capsys.readouterr().out
-    assert "not yet available" not in out
-    _check_energy_table(out, {key for key, _ in _demo.PANELS})
 
 
 def test_paper_keyframes():
