@@ -26,3 +26,15 @@ def dtype(request):
 def tol(dtype, f64=1e-10, f32=1e-4):
     """A tolerance suited to ``dtype``."""
     return f64 if np.dtype(dtype) == np.float64 else f32
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_code():
+    """Drop compiled executables after each test module.
+
+    Every XLA CPU executable holds a few thousand memory mappings; a whole
+    suite's worth exceeds Linux's default ``vm.max_map_count`` (65530) and XLA
+    aborts. Clearing the caches between modules keeps the count bounded.
+    """
+    yield
+    jax.clear_caches()

@@ -15,6 +15,29 @@ import se3jax as sj
 
 L = sj.lie
 
+# Hypothesis draws many examples: run each composite check as one jitted call
+# (compiled once per dtype) rather than op by op.
+_log_exp = jax.jit(lambda x: L.log(L.exp(x)))
+_exp_log = jax.jit(lambda T: L.exp(L.log(T)))
+_exp = jax.jit(L.exp)
+
+
+@jax.jit
+def _dexp_check(xi):
+    f = lambda e: L.log(L.inverse(L.exp(xi)) @ L.exp(xi + e))  # noqa: E731
+    return jax.jacfwd(f)(jnp.zeros_like(xi)), L.dexp(xi), L.dexp(xi) @ L.dexp_inv(xi)
+
+
+@jax.jit
+def _adjoint_check(xi, C):
+    Cinv = L.inverse(C)
+    return (
+        L.Ad(C) @ xi,
+        L.vee(C @ L.hat(xi) @ Cinv),
+        L.exp(L.Ad(C) @ xi),
+        C @ L.exp(xi) @ Cinv,
+    )
+
 
 def _twist(theta, seed=0, dtype=np.float64):
     rng = np.random.default_rng(seed)
@@ -37,7 +60,7 @@ def test_exp_matches_matrix_exponential(theta, dtype):
 
 @given(twists(max_angle=np.pi - 1e-6))
 def test_log_exp_roundtrip(xi):
-    np.testing.assert_allclose(L.log(L.exp(xi)), xi, atol=1e-9)
+    np.testing.assert_allclose(_log_exp(xi), xi, atol=1e-9)
 
 
 @given(twists())
@@ -53,7 +76,7 @@ def test_log_exp_roundtrip_f32(xi):
 
 @given(poses())
 def test_exp_log_roundtrip(T):
-    np.testing.assert_allclose(L.exp(L.log(T)), T, atol=1e-9)
+    np.testing.assert_allclose(_exp_log(T), T, atol=1e-9)
 
 
 @pytest.mark.parametrize("gap", [1e-6, 0.0])
@@ -138,10 +161,9 @@ def test_exp_jacobian_at_zero_is_hat_basis():
 
 @given(twists(max_angle=3.0))
 def test_dexp_is_body_velocity_jacobian(xi):
-    f = lambda e: L.log(L.inverse(L.exp(xi)) @ L.exp(xi + e))  # noqa: E731
-    J = jax.jacfwd(f)(jnp.zeros(6))
-    np.testing.assert_allclose(L.dexp(xi), J, atol=1e-9)
-    np.testing.assert_allclose(L.dexp(xi) @ L.dexp_inv(xi), np.eye(6), atol=1e-9)
+    J, Phi, prod = _dexp_check(xi)
+    np.testing.assert_allclose(Phi, J, atol=1e-9)
+    np.testing.assert_allclose(prod, np.eye(6), atol=1e-9)
 
 
 def test_dexp_matches_series():
@@ -155,16 +177,9 @@ def test_dexp_matches_series():
 
 @given(twists(), poses())
 def test_adjoint_identities(xi, C):
-    np.testing.assert_allclose(
-        L.Ad(C) @ xi,
-        L.vee(C @ L.hat(xi) @ L.inverse(C)),
-        atol=1e-9 * (1 + np.abs(C).max()),
-    )
-    np.testing.assert_allclose(
-        L.exp(L.Ad(C) @ xi),
-        C @ L.exp(xi) @ L.inverse(C),
-        atol=1e-8 * (1 + np.abs(C).max()) ** 2,
-    )
+    ad_xi, conj, exp_ad, conj_exp = _adjoint_check(xi, C)
+    np.testing.assert_allclose(ad_xi, conj, atol=1e-9 * (1 + np.abs(C).max()))
+    np.testing.assert_allclose(exp_ad, conj_exp, atol=1e-8 * (1 + np.abs(C).max()) ** 2)
 
 
 @given(twists(), twists())
