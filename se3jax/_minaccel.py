@@ -104,7 +104,11 @@ def _solve(kf, metric, tol, *, scheme_name, m, solver, max_iters, certify):
     nn = scheme.num_nodes(t_nodes)
     # Energy scale for the stopping test (|W| so that it is positive for Klein).
     S = energy(Problem(scheme, _abs_metric(metric), h, mask, None), state0)
-    thr = (tol * tol) * (S + jnp.finfo(dtype).tiny)
+    # The decrement predicts the energy still to be gained; below one ulp of
+    # the energy it is rounding noise (fine meshes sit there: measured 2e-18·S
+    # at 193 nodes), so the test is tol² relative, floored at eps.
+    fi = jnp.finfo(dtype)
+    thr = (tol * tol + fi.eps) * (S + fi.tiny)
     blocks = None
     if solver == "gauss-newton":
         state, info, _ = gauss_newton(p, state0, nn, max_iters, thr)
@@ -154,8 +158,9 @@ def min_accel(
             ``"jaxopt-lm"`` (jaxopt Levenberg–Marquardt, dense Jacobian).
         max_iters: iteration cap (static).
         tol: relative tolerance; the banded solvers stop when the Newton /
-            Gauss–Newton decrement is below ``tol²`` times the warm start's
-            energy under |W| (default 1e-9 in float64, 1e-3 in float32).
+            Gauss–Newton decrement (the predicted energy still to be gained) is
+            below ``tol² + eps`` times the warm start's energy under |W|
+            (default tol 1e-9 in float64, 1e-3 in float32).
         certify: compute the inertia of the exact Hessian at the solution
             (``info["inertia"]``, ``info["is_minimum"]``; static). Newton gets it
             for free; for the other solvers it costs one Hessian evaluation and
