@@ -112,8 +112,12 @@ def compute_trajectories(kf: sj.Keyframes) -> dict[str, sj.Trajectory]:
     trajs = {
         "geodesic": eqx.filter_jit(sj.geodesic_path)(kf),
         "expmap": eqx.filter_jit(sj.expmap_spline)(kf, chart="global"),
-        "min_accel_pb": sj.min_accel(kf, sj.ParkBrockett(1.0, 1.0), samples_per_segment=8),
-        "min_accel_klein": sj.min_accel(kf, sj.Klein(), solver="newton", samples_per_segment=8),
+        "min_accel_pb": sj.min_accel(
+            kf, sj.ParkBrockett(1.0, 1.0), samples_per_segment=8
+        ),
+        "min_accel_klein": sj.min_accel(
+            kf, sj.Klein(), solver="newton", samples_per_segment=8
+        ),
     }
     return {key: trajs[key] for key, _ in PANELS}
 
