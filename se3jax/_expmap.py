@@ -89,7 +89,6 @@ def _spline_slopes(xi, h, m_start, m_end):
 
     ``m_start``/``m_end`` None means a natural end (zero second derivative).
     """
-    n = xi.shape[0]
     delta = (xi[1:] - xi[:-1]) / h[:, None]
     one, zero = jnp.ones((1,), xi.dtype), jnp.zeros((1,), xi.dtype)
     # Interior rows: h_i m_{i-1} + 2(h_{i-1}+h_i) m_i + h_{i-1} m_{i+1}
@@ -105,9 +104,10 @@ def _spline_slopes(xi, h, m_start, m_end):
         dn, dln, rn = 2 * one, one, 3 * delta[-1:]
     else:
         dn, dln, rn = one, zero, m_end[None]
-    dl = jnp.concatenate([zero, dl_in, dln]) if n > 2 else jnp.concatenate([zero, dln])
+    # (For n = 2 the interior parts are empty.)
+    dl = jnp.concatenate([zero, dl_in, dln])
     d = jnp.concatenate([d0, d_in, dn])
-    du = jnp.concatenate([du0, du_in, zero]) if n > 2 else jnp.concatenate([du0, zero])
+    du = jnp.concatenate([du0, du_in, zero])
     r = jnp.concatenate([r0, r_in, rn])
     return tridiagonal_solve(dl, d, du, r)
 

@@ -191,7 +191,14 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
     def body(c):
         Eval, D, Ls, g = linearize(c.state)
         step, ok = _solve(_damp(D, 100 * eps), Ls, -g, spd)
-        dec = jnp.abs(jnp.sum(g * step))
+        if merit_is_grad:
+            # Indefinite H (saddles): gᵀH⁻¹g can vanish far from a stationary
+            # point (planar Klein: g is out of plane, H⁻¹g in plane, so
+            # gᵀH⁻¹g = 0 exactly while |g| = 753). Use its Cauchy–Schwarz
+            # bound |g||H⁻¹g|, which is zero only at a stationary point.
+            dec = jnp.sqrt(jnp.sum(g * g) * jnp.sum(step * step))
+        else:
+            dec = jnp.abs(jnp.sum(g * step))  # the GN decrement gᵀ(JᵀJ)⁻¹g
         gnorm = jnp.sqrt(jnp.sum(g * g))
         value = 0.5 * jnp.sum(g * g) if merit_is_grad else Eval
         converged = (dec <= thr) & jnp.isfinite(dec) & jnp.isfinite(Eval)

@@ -5,23 +5,11 @@ import numpy as np
 import se3jax as sj
 
 
-def planar(theta, x, y):
-    T = np.eye(4)
-    c, s = np.cos(theta), np.sin(theta)
-    T[:2, :2] = [[c, -s], [s, c]]
-    T[:2, 3] = [x, y]
-    return T
-
-
 def paper_keyframes(dtype=np.float64):
     """The paper's planar example (§5): body twists (ω, v) = (0, 0, ω_z, v_x, v_y, 0)."""
-    P = np.stack([planar(0, 2, 8), planar(-1, 12, 4), planar(np.pi / 3, 23, 10)])
-    V1 = np.array([0, 0, -1, 3, 10, 0.0])
-    V2 = np.array([0, 0, 2, 2, 5, 0.0])
-    times = np.array([0, 0.5, 1.0])
-    return sj.Keyframes(
-        P.astype(dtype), times.astype(dtype), V1.astype(dtype), V2.astype(dtype)
-    )
+    from se3jax._demo import paper_keyframes as demo_keyframes
+
+    return demo_keyframes(dtype)
 
 
 def random_keyframes(
