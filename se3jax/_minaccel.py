@@ -157,10 +157,10 @@ def min_accel(
             (default for Klein; exact banded Hessian), ``"lbfgs"`` (optax) or
             ``"jaxopt-lm"`` (jaxopt Levenberg–Marquardt, dense Jacobian).
         max_iters: iteration cap (static).
-        tol: relative tolerance; the banded solvers stop when the Newton /
-            Gauss–Newton decrement (the predicted energy still to be gained) is
-            below ``tol² + eps`` times the warm start's energy under |W|
-            (default tol 1e-9 in float64, 1e-3 in float32).
+        tol: relative tolerance; the banded solvers stop when the Gauss–Newton
+            decrement ``gᵀ(JᵀJ)⁻¹g`` (the energy still to be gained), or for
+            Newton ``|g||H⁻¹g|``, is below ``tol² + eps`` times the warm start's
+            energy under |W| (default tol 1e-9 in float64, 1e-3 in float32).
         certify: compute the inertia of the exact Hessian at the solution
             (``info["inertia"]``, ``info["is_minimum"]``; static). Newton gets it
             for free; for the other solvers it costs one Hessian evaluation and
