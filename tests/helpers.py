@@ -75,3 +75,19 @@ def spinning_keyframes(n=20, turns=5, dtype=np.float64):
         T[:3, 3] = [np.cos(t), 0.5 * t, np.sin(2 * t)]
         poses.append(T)
     return sj.Keyframes(np.stack(poses).astype(dtype), times.astype(dtype))
+
+
+def hermite_interpolant(poses, twists, node_times):
+    """The Lie-group cubic Hermite curve through given node poses and body twists.
+
+    This is the element of ``scheme="hermite"``'s discrete space that matches a
+    known curve at the nodes: its error against that curve is the
+    interpolation error of the space, a lower bound in practice for the
+    Galerkin solution's error.
+    """
+    import jax.numpy as jnp
+
+    from se3jax._hermite import HermiteScheme
+
+    state = (jnp.asarray(poses), jnp.asarray(twists))
+    return HermiteScheme.trajectory(state, jnp.asarray(node_times), {}, None)

@@ -7,7 +7,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import paper_keyframes, piece_limits, random_keyframes
+from helpers import (
+    hermite_interpolant,
+    paper_keyframes,
+    piece_limits,
+    random_keyframes,
+)
 from scipy.interpolate import CubicSpline
 
 import se3jax as sj
@@ -16,16 +21,36 @@ L = sj.lie
 TS = np.linspace(0.0, 1.0, 1001)
 
 
-@functools.cache
-def paper_exact():
-    """The exact Park–Brockett optimum of the paper's example (DESIGN.md)."""
+def _paper_exact_curves():
     kf = paper_keyframes()
     P = np.asarray(kf.poses)
     theta = CubicSpline([0, 0.5, 1], [0, -1, np.pi / 3], bc_type=((1, -1.0), (1, 2.0)))
     s0 = P[0, :3, :3] @ np.asarray(kf.twist_start)[3:]
     s1 = P[2, :3, :3] @ np.asarray(kf.twist_end)[3:]
     pos = CubicSpline([0, 0.5, 1], P[:, :3, 3], bc_type=((1, s0), (1, s1)))
+    return theta, pos
+
+
+@functools.cache
+def paper_exact():
+    """The exact Park–Brockett optimum of the paper's example (DESIGN.md)."""
+    theta, pos = _paper_exact_curves()
     return theta(TS), pos(TS)
+
+
+def paper_exact_nodes(m):
+    """Exact poses and body twists at the nodes of m steps per segment."""
+    theta, pos = _paper_exact_curves()
+    t = np.linspace(0.0, 1.0, 2 * m + 1)
+    c, s, z, o = np.cos(theta(t)), np.sin(theta(t)), 0 * t, 1 + 0 * t
+    R = np.stack(
+        [np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2
+    )
+    g = np.zeros((t.size, 4, 4))
+    g[:, :3, :3], g[:, :3, 3], g[:, 3, 3] = R, pos(t), 1.0
+    w = np.stack([z, z, theta(t, 1)], -1)
+    v = np.einsum("nji,nj->ni", R, pos(t, 1))
+    return g, np.concatenate([w, v], -1), t
 
 
 def planar_error(traj):
@@ -52,16 +77,37 @@ def _orders(errors):
     return [np.log2(a / b) for a, b in itertools.pairwise(errors)]
 
 
+HERMITE_PLANAR_M = (2, 4, 8, 16, 32)
+
+
 def test_hermite_converges_to_exact_planar_optimum():
-    errs = [planar_error(paper_solve("hermite", m)) for m in (2, 4, 8)]
+    errs = [planar_error(paper_solve("hermite", m)) for m in HERMITE_PLANAR_M]
     orders = _orders(errs)
     print("hermite planar errors", errs, "orders", orders)
-    for m in (2, 4, 8):
+    for m in HERMITE_PLANAR_M:
         assert bool(paper_solve("hermite", m).info["converged"])
-    # Asymptotically fourth order; m = 2 is pre-asymptotic on this example
-    # (a 0.25 s step turns the body by up to 0.6 rad while it moves 5 units).
-    assert orders[-1] >= 3.35 and orders[0] >= 3.2, (errs, orders)
-    assert errs[-1] < 1e-3
+    # Fourth order once the steps resolve the motion: m = 2, 4 are pre-asymptotic
+    # on this example (a 0.25 s step turns the body by up to 0.6 rad while it
+    # moves 5 units), where the orders are ≈ 3.3, 3.4.
+    assert min(orders[2:]) >= 3.5, (errs, orders)
+    assert min(orders) >= 3.2, (errs, orders)
+    assert errs[2] < 1e-3 and errs[-1] < 1e-5
+
+
+def test_hermite_error_is_the_interpolation_error_of_its_space():
+    """The solve is as accurate as the discrete space allows.
+
+    The Hermite curve through the *exact* optimum's node poses and twists has
+    an error of the same size as the solution's (and the same pre-asymptotic
+    behaviour at m = 2, 4): no solver or quadrature change can do much better
+    with these elements at a given m.
+    """
+    for m in (2, 4, 8, 16):
+        g, V, t = paper_exact_nodes(m)
+        e_int = planar_error(hermite_interpolant(g, V, t))
+        e_sol = planar_error(paper_solve("hermite", m))
+        print(f"m={m}: interpolant {e_int:.3e}, solution {e_sol:.3e}")
+        assert 0.5 * e_int <= e_sol <= 2.5 * e_int, (m, e_int, e_sol)
 
 
 def test_fd_converges_to_exact_planar_optimum():

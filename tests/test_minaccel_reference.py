@@ -15,7 +15,7 @@ import itertools
 
 import numpy as np
 import pytest
-from helpers import paper_keyframes, random_keyframes
+from helpers import hermite_interpolant, paper_keyframes, random_keyframes
 from reference import park_brockett_reference, so3_angle
 from scipy.interpolate import CubicSpline
 
@@ -24,7 +24,7 @@ import se3jax as sj
 pytestmark = pytest.mark.slow
 
 SEED = 11  # relative rotations 1.05, 1.10, 0.88 rad; intervals 0.60, 0.40, 0.77
-HERMITE_M = (2, 4, 8)
+HERMITE_M = (2, 4, 8, 16)
 FD_M = (8, 16, 32)
 
 
@@ -168,12 +168,32 @@ def test_hermite_fourth_order(errors):
         f"hermite errors {[errors['hermite', m] for m in HERMITE_M]}, "
         f"orders log2(e_m/e_2m) = {np.round(orders, 2).tolist()}"
     )
-    assert min(orders) >= 3.3, msg
-    # DESIGN.md measured 4.4e-5 at m = 8 on a milder case; this one moves faster
-    # (position steps 3.4, 1.4, 4.2 in 0.6, 0.4, 0.77 s) and gives 2.1e-4 at m = 8
-    # (rotation 1.1e-4, position 1.7e-4), 1.2e-5 at m = 16: order ≈ 4, so the bound
-    # is scaled to the problem rather than the seed chosen to meet 1e-4.
+    assert min(orders) >= 3.5, msg
+    # This case moves fast (position steps 3.4, 1.4, 4.2 in 0.6, 0.4, 0.77 s):
+    # 2.1e-4 at m = 8 (rotation 1.1e-4, position 1.7e-4), 1.2e-5 at m = 16. The
+    # interpolation error of the space is of the same size at m = 8 (next test).
     assert errors["hermite", 8] < 3e-4, msg
+    assert errors["hermite", 16] < 1e-4, msg
+
+
+def test_hermite_error_is_the_interpolation_error_of_its_space(kf, ref, errors, times):
+    """The Hermite curve through the reference's own node poses and twists is
+    about as far from the reference as the solution: the solve is as accurate
+    as the elements allow at each m."""
+    T = np.asarray(kf.times, np.float64)
+    for m in HERMITE_M[1:]:
+        t = np.concatenate(
+            [np.linspace(a, b, m + 1)[:-1] for a, b in itertools.pairwise(T)] + [T[-1:]]
+        )
+        g = ref(t)
+        v = np.einsum("nji,nj->ni", g[:, :3, :3], ref.translation(t, 1))
+        V = np.concatenate([ref.rotation.omega(t), v], -1)
+        e_int = float(
+            np.max(pose_error(hermite_interpolant(g, V, t).pose(times), ref(times)))
+        )
+        e_sol = errors["hermite", m]
+        print(f"m={m}: interpolant {e_int:.3e}, solution {e_sol:.3e}")
+        assert 0.5 * e_int <= e_sol <= 2.5 * e_int, (m, e_int, e_sol)
 
 
 def test_fd_second_order(errors):
