@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, Bool, Float
 
 from se3jax._interop import as_matrix
 
@@ -34,6 +34,11 @@ class Keyframes(eqx.Module):
         twist_start: ``(6,)`` body twist ``(ω, v)`` at ``times[0]``, or None for a
             natural end (zero second derivative of the interpolating coordinates).
         twist_end: ``(6,)`` body twist at ``times[-1]``, or None (natural end).
+        valid: ``(n,)`` bool mask, True on a leading run of keyframes, or None
+            (all valid). Set by :func:`se3jax.stack` for ragged batches: the
+            keyframes past the valid ones are padding, the end twist applies at
+            the last valid keyframe, and solvers and trajectories ignore the
+            rest.
 
     Shapes are checked here, at trace time; all arrays share one float dtype
     (the result type of poses and times).
@@ -43,8 +48,9 @@ class Keyframes(eqx.Module):
     times: Float[Array, "*batch n"]
     twist_start: Float[Array, "*batch 6"] | None = None
     twist_end: Float[Array, "*batch 6"] | None = None
+    valid: Bool[Array, "*batch n"] | None = None
 
-    def __init__(self, poses, times, twist_start=None, twist_end=None):
+    def __init__(self, poses, times, twist_start=None, twist_end=None, valid=None):
         poses = _floating(as_matrix(poses), "poses")
         times = _floating(times, "times")
         dtype = jnp.result_type(poses.dtype, times.dtype)
@@ -73,6 +79,14 @@ class Keyframes(eqx.Module):
                     )
                 tw = tw.astype(dtype)
             setattr(self, name, tw)
+        if valid is not None:
+            valid = jnp.asarray(valid)
+            if valid.dtype != jnp.bool_ or valid.shape != times.shape:
+                raise ValueError(
+                    f"Keyframes: valid must be a bool array of shape {times.shape}, "
+                    f"got {valid.dtype} {valid.shape}"
+                )
+        self.valid = valid
 
     @property
     def n(self) -> int:
