@@ -13,6 +13,7 @@ from se3jax._keyframes import Keyframes
 from se3jax._metrics import Klein, LeftInvariant, Metric, ParkBrockett
 from se3jax._minaccel import min_accel
 from se3jax._trajectory import Trajectory
+from se3jax._validate import describe_fault
 
 __version__ = "0.1.0"
 
@@ -23,6 +24,7 @@ __all__ = [
     "Metric",
     "ParkBrockett",
     "Trajectory",
+    "describe_fault",
     "expmap_spline",
     "geodesic_path",
     "lie",

@@ -33,6 +33,7 @@ from se3jax._se3 import dexp, dexp_inv, inverse, log
 from se3jax._so3 import sq_norm
 from se3jax._taylor import sinc
 from se3jax._trajectory import Trajectory
+from se3jax._validate import guard, with_status
 
 __all__ = ["expmap_spline", "hermite_coeffs"]
 
@@ -191,7 +192,9 @@ def _local(kf: Keyframes, newton_iters: int) -> Trajectory:
     return Trajectory(kf.times, poses[:-1], coeffs, info, "expmap-local")
 
 
-def expmap_spline(kf: Keyframes, chart: str = "global") -> Trajectory:
+def expmap_spline(
+    kf: Keyframes, chart: str = "global", *, checks: str = "raise"
+) -> Trajectory:
     """The exp-map cubic spline of Žefran & Kumar §3: C², bi-invariant.
 
     Args:
@@ -201,15 +204,21 @@ def expmap_spline(kf: Keyframes, chart: str = "global") -> Trajectory:
             (closed form; errors if a keyframe is π or more away from the first);
             ``"local"`` — each segment in the chart of its first keyframe, joined
             C² (Newton on a banded system; any number of turns).
+        checks: ``"raise"`` (default) or ``"status"``: how bad input values
+            are reported, as in :func:`se3jax.min_accel`; with ``"status"`` a
+            global chart that cannot represent the keyframes is a fault too
+            (``input_ok`` False, the curve is returned but turns the wrong way).
 
     Returns:
         a :class:`Trajectory` through every keyframe at its time, with the
         prescribed end twists. ``info``: ``chart_ok`` (global), or
-        ``iterations``, ``residual``, ``converged`` (local).
+        ``iterations``, ``residual``, ``converged`` (local); and
+        ``input_ok``, ``input_fault``, ``input_fault_index``.
 
     Raises:
-        ValueError: unknown chart; a global chart that cannot represent the
-            keyframes (at run time under jit: ``EquinoxRuntimeError``).
+        ValueError: unknown chart; bad keyframe values (see
+            :class:`se3jax.Keyframes`); a global chart that cannot represent
+            the keyframes (at run time under jit: ``EquinoxRuntimeError``).
     """
     if not isinstance(kf, Keyframes):
         raise ValueError(
@@ -220,9 +229,15 @@ def expmap_spline(kf: Keyframes, chart: str = "global") -> Trajectory:
             "expmap_spline: kf must be one keyframe set (poses (n, 4, 4)); got poses "
             f"{kf.poses.shape} — use jax.vmap(se3jax.expmap_spline) for a batch"
         )
-    if chart == "global":
-        traj = _global(kf)
-        return check_value(traj, ~traj.info["chart_ok"], _GLOBAL_CHART_ERROR)
+    if chart not in ("global", "local"):
+        raise ValueError(
+            f"expmap_spline: chart must be 'global' or 'local', got {chart!r}"
+        )
+    kf, _, status = guard("expmap_spline", kf, checks=checks)
     if chart == "local":
-        return _local(kf, _NEWTON_ITERS)
-    raise ValueError(f"expmap_spline: chart must be 'global' or 'local', got {chart!r}")
+        return with_status(_local(kf, _NEWTON_ITERS), status)
+    traj = _global(kf)
+    if checks == "status":
+        return with_status(traj, status, ~traj.info["chart_ok"])
+    traj = check_value(traj, ~traj.info["chart_ok"], _GLOBAL_CHART_ERROR)
+    return with_status(traj, status)

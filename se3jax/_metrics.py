@@ -20,6 +20,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float
 
+from se3jax._checks import is_concrete
 from se3jax._so3 import skew
 
 __all__ = ["Klein", "LeftInvariant", "Metric", "ParkBrockett"]
@@ -86,8 +87,12 @@ class ParkBrockett(Metric):
     acceleration curve does not depend on α, β (both > 0), but the energy does.
 
     Args:
-        alpha: weight of the rotational part (> 0).
-        beta: weight of the translational part (> 0).
+        alpha: weight of the rotational part (finite, nonzero; > 0 for the
+            minimising solvers).
+        beta: weight of the translational part (likewise).
+
+    Raises:
+        ValueError: concrete α or β not finite, or zero (W singular).
     """
 
     alpha: Float[Array, ""]
@@ -97,6 +102,14 @@ class ParkBrockett(Metric):
         self.alpha = jnp.asarray(alpha, dtype=jnp.result_type(float, alpha))
         self.beta = jnp.asarray(beta, dtype=jnp.result_type(float, beta))
         self.definite = None
+        for name in ("alpha", "beta"):
+            x = getattr(self, name)
+            if is_concrete(x) and not bool(jnp.all(jnp.isfinite(x) & (x != 0))):
+                what = "not finite" if not bool(jnp.all(jnp.isfinite(x))) else "zero"
+                raise ValueError(
+                    f"ParkBrockett: {name} = {x.tolist()} is {what} (W = diag(αI, βI) "
+                    "must be finite and nonsingular)"
+                )
 
     def matrix(self) -> Float[Array, "6 6"]:
         d = jnp.concatenate(
@@ -155,7 +168,13 @@ class LeftInvariant(Metric):
     and translation and changes the optimal curve.
 
     Args:
-        W: ``(6, 6)`` symmetric matrix in ``(ω, v)`` order.
+        W: ``(6, 6)`` symmetric matrix in ``(ω, v)`` order (integers are cast
+            to float).
+
+    Raises:
+        ValueError: wrong shape; concrete W not finite, not symmetric (beyond
+            √eps relative), or numerically singular. Definiteness is checked
+            by the solvers that need it.
     """
 
     W: Float[Array, "6 6"]
@@ -168,6 +187,12 @@ class LeftInvariant(Metric):
             W = W.astype(float)
         self.W = W
         self.definite = None
+        if is_concrete(W):
+            from se3jax._validate import metric_messages
+
+            msgs = metric_messages(self, False, W.dtype)
+            if msgs:
+                raise ValueError("LeftInvariant: " + "; ".join(msgs))
 
     def matrix(self) -> Float[Array, "6 6"]:
         return self.W

@@ -14,14 +14,16 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from se3jax._checks import check_value, is_concrete
+from se3jax._checks import is_concrete
 from se3jax._expmap import _local as _expmap_local
 from se3jax._fd import FDScheme
 from se3jax._hermite import HermiteScheme
 from se3jax._keyframes import Keyframes
 from se3jax._metrics import Klein, LeftInvariant, Metric, ParkBrockett
 from se3jax._solvers import Problem, energy, gauss_newton, hessian_inertia, newton
+from se3jax._validate import guard, with_status
 
 __all__ = ["SOLVERS", "min_accel"]
 
@@ -137,6 +139,7 @@ def min_accel(
     max_iters: int | None = None,
     tol: float | None = None,
     certify: bool = True,
+    checks: str = "raise",
 ):
     """Minimum-acceleration motion through keyframes (Žefran & Kumar §4).
 
@@ -176,9 +179,20 @@ def min_accel(
         ``is_minimum`` (Remark 4.1: that Hessian is positive definite; with
         ``certify``).
 
+        checks: how bad input *values* are reported (static; see README
+            "Input validation"): ``"raise"`` (default) raises ``ValueError`` for
+            concrete input and stages ``equinox.branched_error_if`` for traced
+            input (under ``vmap``: fails if any member is bad); ``"status"``
+            never raises for values: ``info["input_ok"]``, ``info["input_fault"]``
+            (bit mask, :func:`se3jax.describe_fault`) and
+            ``info["input_fault_index"]`` say which members were bad, and those
+            are solved as a placeholder problem (finite, ``converged`` False).
+
     Raises:
-        ValueError: unknown scheme or solver, bad samples_per_segment, or a
-            minimising solver asked for an indefinite metric.
+        ValueError: unknown scheme, solver or checks, bad samples_per_segment,
+            max_iters or tol, a minimising solver asked for an indefinite
+            metric, or (``checks="raise"``, concrete input) bad keyframes or
+            metric values, naming the argument, index and fault.
     """
     if not isinstance(kf, Keyframes):
         raise ValueError(f"min_accel: kf must be a Keyframes, got {type(kf).__name__}")
@@ -205,29 +219,35 @@ def min_accel(
         if samples_per_segment is None
         else samples_per_segment
     )
-    if isinstance(m, bool) or not isinstance(m, int) or m < 1:
+    if isinstance(m, bool) or not isinstance(m, int | np.integer) or m < 1:
         raise ValueError(
             f"min_accel: samples_per_segment must be an integer ≥ 1, got {samples_per_segment!r}"
         )
+    m = int(m)
     if max_iters is None:
         max_iters = _DEFAULT_ITERS[solver]
-    if isinstance(max_iters, bool) or not isinstance(max_iters, int) or max_iters < 1:
+    if (
+        isinstance(max_iters, bool)
+        or not isinstance(max_iters, int | np.integer)
+        or max_iters < 1
+    ):
         raise ValueError(
             f"min_accel: max_iters must be an integer ≥ 1, got {max_iters!r}"
         )
+    max_iters = int(max_iters)
     tol = default_tol(kf.dtype) if tol is None else tol
+    if is_concrete(tol) and not (np.ndim(tol) == 0 and np.isfinite(tol) and tol >= 0):
+        raise ValueError(f"min_accel: tol must be a finite number ≥ 0, got {tol!r}")
     tol = jnp.asarray(tol, kf.dtype)
-    if solver in _MINIMISERS and not isinstance(metric, ParkBrockett):
-        spd = metric.is_positive_definite()
-        if is_concrete(spd) and not bool(spd):
-            raise ValueError(
-                f"min_accel: solver={solver!r} needs a positive-definite metric; this W "
-                "has a non-positive eigenvalue. Use solver='newton' for stationary points."
-            )
-        metric = check_value(
-            metric, ~spd, "min_accel: the metric W is not positive definite"
-        )
-    return _solve(
+    kf, metric, status = guard(
+        "min_accel",
+        kf,
+        metric,
+        checks=checks,
+        need_spd=solver in _MINIMISERS,
+        solver=solver,
+    )
+    traj = _solve(
         kf,
         metric,
         tol,
@@ -237,3 +257,4 @@ def min_accel(
         max_iters=max_iters,
         certify=bool(certify),
     )
+    return with_status(traj, status)
