@@ -28,6 +28,9 @@ from helpers import random_keyframes  # noqa: E402
 
 import se3jax as sj  # noqa: E402
 
+sys.path.insert(0, os.path.dirname(__file__))
+from _bench_md import write_section  # noqa: E402
+
 
 def _time(fn, repeats=5):
     out = []
@@ -99,10 +102,9 @@ def main(argv=None):
             f"- {scheme}: time ∝ nodes^{slope:.2f}; m = {sub[-1][1]} / m = {sub[0][1]} "
             f"time ratio {ratio:.1f} (16x the nodes)."
         )
-    text = "\n".join(lines) + "\n"
+    text = "\n".join(lines[2:]) + "\n"
     print(text)
-    with open(args.out, "w") as f:
-        f.write("# Benchmarks\n\n" + text)
+    write_section(args.out, "min_accel: cost against samples per segment", text)
 
 
 if __name__ == "__main__":

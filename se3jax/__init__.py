@@ -12,6 +12,7 @@ from se3jax._geodesic import geodesic_path
 from se3jax._keyframes import Keyframes
 from se3jax._metrics import Klein, LeftInvariant, Metric, ParkBrockett
 from se3jax._minaccel import min_accel
+from se3jax._ragged import stack, unstack
 from se3jax._trajectory import Trajectory
 from se3jax._validate import describe_fault
 
@@ -29,4 +30,6 @@ __all__ = [
     "geodesic_path",
     "lie",
     "min_accel",
+    "stack",
+    "unstack",
 ]

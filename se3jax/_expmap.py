@@ -29,6 +29,7 @@ from jaxtyping import Array
 from se3jax._bandjac import block_thomas_solve, tridiagonal_jacobian
 from se3jax._checks import check_value
 from se3jax._keyframes import Keyframes
+from se3jax._ragged import num_valid
 from se3jax._se3 import dexp, dexp_inv, inverse, log
 from se3jax._so3 import sq_norm
 from se3jax._taylor import sinc
@@ -85,10 +86,12 @@ def _qmul(a: Array, b: Array) -> Array:
     return jnp.concatenate([w, aw * bv + bw * av + jnp.cross(av, bv)], axis=-1)
 
 
-def _spline_slopes(xi, h, m_start, m_end):
+def _spline_slopes(xi, h, m_start, m_end, nv=None):
     """C² cubic spline slopes at the knots (scalar tridiagonal, 6 right-hand sides).
 
     ``m_start``/``m_end`` None means a natural end (zero second derivative).
+    ``nv``: number of valid knots of a ragged member (the end condition sits at
+    knot nv−1; the slopes past it are 0), or None for all.
     """
     delta = (xi[1:] - xi[:-1]) / h[:, None]
     one, zero = jnp.ones((1,), xi.dtype), jnp.zeros((1,), xi.dtype)
@@ -110,6 +113,19 @@ def _spline_slopes(xi, h, m_start, m_end):
     d = jnp.concatenate([d0, d_in, dn])
     du = jnp.concatenate([du0, du_in, zero])
     r = jnp.concatenate([r0, r_in, rn])
+    if nv is not None:
+        # Row nv−1 is the end condition on segment nv−2; later rows are m = 0.
+        i = jnp.arange(xi.shape[0])
+        at_end, past = i == nv - 1, i > nv - 1
+        k = jnp.clip(nv - 2, 0, h.shape[0] - 1)
+        if m_end is None:
+            end_dl, end_d, end_r = 1.0, 2.0, 3 * delta[k]
+        else:
+            end_dl, end_d, end_r = 0.0, 1.0, m_end
+        dl = jnp.where(at_end, end_dl, jnp.where(past, 0.0, dl)).astype(xi.dtype)
+        d = jnp.where(at_end, end_d, jnp.where(past, 1.0, d)).astype(xi.dtype)
+        du = jnp.where(at_end | past, 0.0, du).astype(xi.dtype)
+        r = jnp.where(at_end[:, None], end_r, jnp.where(past[:, None], 0.0, r))
     return tridiagonal_solve(dl, d, du, r)
 
 
@@ -129,18 +145,24 @@ def _global(kf: Keyframes) -> Trajectory:
     rel = log(inverse(kf.poses[:-1]) @ kf.poses[1:])
     lift = jnp.sum(_qmul(_quat(xi[:-1, :3]), _quat(rel[:, :3])) * _quat(xi[1:, :3]), -1)
     h = jnp.diff(kf.times)
+    nv = None if kf.valid is None else num_valid(kf)
     m0 = kf.twist_start  # Φ(ξ₁ = 0) = I
+    # (Padding repeats the last valid pose, so xi[-1] is that keyframe's log.)
     m1 = None if kf.twist_end is None else _mv(dexp_inv(xi[-1]), kf.twist_end)
-    m = _spline_slopes(xi, h, m0, m1)
+    m = _spline_slopes(xi, h, m0, m1, nv)
     coeffs = hermite_coeffs(xi[:-1], xi[1:], m[:-1], m[1:], h)
     bases = jnp.broadcast_to(kf.poses[0], (h.shape[0], 4, 4))
-    return Trajectory(
-        kf.times, bases, coeffs, {"chart_ok": jnp.all(lift > 0)}, "expmap-global"
-    )
+    pieces = None if nv is None else nv - 1
+    info = {"chart_ok": jnp.all(lift > 0)}
+    return Trajectory(kf.times, bases, coeffs, info, "expmap-global", pieces)
 
 
-def _local_residual(V, delta, h, Phi, Phi_inv, v_start, v_end):
-    """C² conditions on the nodal body twists V ``(n, 6)``, scaled by h² (twist units·h)."""
+def _local_residual(V, delta, h, Phi, Phi_inv, v_start, v_end, nv=None):
+    """C² conditions on the nodal body twists V ``(n, 6)``, scaled by h² (twist units·h).
+
+    ``nv``: valid nodes of a ragged member (end condition at node nv−1, V = 0
+    past it), or None for all.
+    """
     m0 = V[:-1]
     m1 = _mv(Phi_inv, V[1:])  # η̇(h) of each segment
     zero = jnp.zeros_like(delta)
@@ -152,8 +174,17 @@ def _local_residual(V, delta, h, Phi, Phi_inv, v_start, v_end):
     hm = 0.5 * (h[:-1] + h[1:])[:, None]
     interior = (end_rate[:-1] - a0[1:]) * hm * hm
     first = V[:1] - v_start[None] if v_start is not None else a0[:1] * h[:1, None] ** 2
-    last = V[-1:] - v_end[None] if v_end is not None else a1[-1:] * h[-1:, None] ** 2
-    return jnp.concatenate([first, interior, last])
+    if nv is None:
+        last = (
+            V[-1:] - v_end[None] if v_end is not None else a1[-1:] * h[-1:, None] ** 2
+        )
+        return jnp.concatenate([first, interior, last])
+    # Ragged: the end condition of every possible last node, then select.
+    ends = V[1:] - v_end[None] if v_end is not None else a1 * h[:, None] ** 2
+    rows = jnp.concatenate([first, interior, ends[-1:]])
+    i = jnp.arange(V.shape[0])[:, None]
+    rows = jnp.where(i == nv - 1, jnp.concatenate([first, ends]), rows)
+    return jnp.where(i > nv - 1, V, rows)
 
 
 @eqx.filter_jit
@@ -163,8 +194,12 @@ def _local(kf: Keyframes, newton_iters: int) -> Trajectory:
     h = jnp.diff(kf.times)
     Phi, Phi_inv = dexp(delta), dexp_inv(delta)
 
+    nv = None if kf.valid is None else num_valid(kf)
+
     def residual(V):
-        return _local_residual(V, delta, h, Phi, Phi_inv, kf.twist_start, kf.twist_end)
+        return _local_residual(
+            V, delta, h, Phi, Phi_inv, kf.twist_start, kf.twist_end, nv
+        )
 
     def newton(_, carry):
         V, _step = carry
@@ -189,7 +224,8 @@ def _local(kf: Keyframes, newton_iters: int) -> Trajectory:
     coeffs = hermite_coeffs(
         jnp.zeros_like(delta), delta, V[:-1], _mv(Phi_inv, V[1:]), h
     )
-    return Trajectory(kf.times, poses[:-1], coeffs, info, "expmap-local")
+    pieces = None if nv is None else nv - 1
+    return Trajectory(kf.times, poses[:-1], coeffs, info, "expmap-local", pieces)
 
 
 def expmap_spline(

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
 from se3jax._metrics import Metric
+from se3jax._ragged import num_valid
 from se3jax._se3 import exp, inverse, log
 from se3jax._trajectory import Trajectory
 
@@ -89,7 +90,9 @@ class FDScheme:
         A = metric.covariant_accel(V, Vd)
         r = U.T @ A
         r = jnp.concatenate([R @ r[:3], R @ r[3:]])
-        return jnp.sqrt(d.weight) * r
+        # (where: padding elements have weight 0, and √ is not differentiable there.)
+        on = d.weight > 0
+        return jnp.where(on, jnp.sqrt(jnp.where(on, d.weight, 1)), 0) * r
 
     def node_twists(self, state, d: FDData):
         """Body twist at every real node (for the interpolant's end conditions)."""
@@ -97,6 +100,14 @@ class FDScheme:
         return jax.vmap(lambda loc, dd: self._va(loc, dd)[0])(local, d)
 
     # -- problem set-up --------------------------------------------------------
+    @staticmethod
+    def _last(kf, node_times):
+        """Index of the last valid real node (static -1 without a mask)."""
+        if kf.valid is None:
+            return -1
+        m = (node_times.shape[0] - 1) // (kf.n - 1)
+        return (num_valid(kf) - 1) * m
+
     def element_lengths(self, node_times, kf):
         h = jnp.diff(node_times)
         h_prev = jnp.concatenate([h[:1], h])
@@ -111,26 +122,52 @@ class FDScheme:
         if kf.twist_start is not None:
             z = z.at[0].set(kf.twist_start)
             fix_prev = fix_prev.at[0].set(True)
+        last = self._last(kf, node_times)
+        if kf.valid is not None:
+            # Ragged: node `last` ends the problem (its ghost step has the last
+            # valid step's length); elements past it weigh nothing.
+            e = jnp.arange(E)
+            h_next = jnp.where(e == last, h[last - 1], h_next)
+            hn = jnp.where(e < last, jnp.concatenate([h, 0 * h[:1]]), 0)
+            hp = jnp.concatenate([0 * h[:1], h])
+            weight = jnp.where(e <= last, 0.5 * (hp + hn), 0)
         if kf.twist_end is not None:
-            z = z.at[-1].set(kf.twist_end)
-            fix_next = fix_next.at[-1].set(True)
+            z = z.at[last].set(kf.twist_end)
+            fix_next = fix_next.at[last].set(True)
         return FDData(h_prev, h_next, weight, z, fix_prev, fix_next)
 
     def initial_state(self, kf, warm: Trajectory, node_times, key_idx):
         g = warm.pose(node_times).at[key_idx].set(kf.poses)
+        last = self._last(kf, node_times)
         h0 = node_times[1] - node_times[0]
-        h1 = node_times[-1] - node_times[-2]
+        h1 = node_times[last] - node_times[last - 1]
         v0 = warm.twist(node_times[0]) if kf.twist_start is None else kf.twist_start
-        v1 = warm.twist(node_times[-1]) if kf.twist_end is None else kf.twist_end
+        v1 = warm.twist(node_times[last]) if kf.twist_end is None else kf.twist_end
         ghost0 = g[0] @ exp(-h0 * v0)
-        ghost1 = g[-1] @ exp(h1 * v1)
-        return jnp.concatenate([ghost0[None], g, ghost1[None]])
+        ghost1 = g[last] @ exp(h1 * v1)
+        if kf.valid is None:
+            return jnp.concatenate([ghost0[None], g, ghost1[None]])
+        # Ragged: padding at the last valid pose, the end ghost right after it.
+        state = jnp.concatenate([ghost0[None], g, g[-1:]])
+        j = jnp.arange(state.shape[0])[:, None, None]
+        state = jnp.where(j > last + 1, g[last], state)
+        return state.at[last + 2].set(ghost1)
+
+    @staticmethod
+    def anchor(state, kf, key_idx):
+        """``state`` with the keyframe poses from kf (the end twists live in FDData)."""
+        return state.at[key_idx + 1].set(kf.poses)
 
     def free_mask(self, kf, num_nodes, key_idx):
         m = jnp.ones((num_nodes, 6), bool).at[key_idx + 1].set(False)
         if kf.twist_start is not None:
             m = m.at[0].set(False)
-        if kf.twist_end is not None:
+        if kf.valid is not None:  # fixed past the end ghost (state index last + 2)
+            last = (num_valid(kf) - 1) * ((num_nodes - 3) // (kf.n - 1))
+            m = m & (jnp.arange(num_nodes) <= last + 2)[:, None]
+            if kf.twist_end is not None:
+                m = m.at[last + 2].set(False)
+        elif kf.twist_end is not None:
             m = m.at[-1].set(False)
         return m
 
@@ -140,10 +177,19 @@ class FDScheme:
 
         d = self.element_lengths(node_times, kf)
         V = self.node_twists(state, d)
-        nodes = Keyframes(state[1:-1], node_times, V[0], V[-1])
+        last = self._last(kf, node_times)
+        valid = None
+        if kf.valid is not None:
+            valid = jnp.arange(node_times.shape[0]) <= last
+        nodes = Keyframes(state[1:-1], node_times, V[0], V[last], valid=valid)
         interp = _local(nodes, 8)
         info = dict(info)
         info["interpolant_converged"] = interp.info["converged"]
         return Trajectory(
-            interp.knots, interp.bases, interp.coeffs, info, "min_accel-fd"
+            interp.knots,
+            interp.bases,
+            interp.coeffs,
+            info,
+            "min_accel-fd",
+            interp.num_pieces,
         )

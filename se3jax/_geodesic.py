@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from se3jax._keyframes import Keyframes
+from se3jax._ragged import num_valid
 from se3jax._se3 import inverse, log
 from se3jax._trajectory import Trajectory
 from se3jax._validate import guard, with_status
@@ -44,5 +45,6 @@ def geodesic_path(kf: Keyframes, *, checks: str = "raise") -> Trajectory:
     h = jnp.diff(kf.times)[:, None]
     zero = jnp.zeros_like(delta)
     coeffs = jnp.stack([zero, delta / h, zero, zero], axis=-2)
-    traj = Trajectory(kf.times, kf.poses[:-1], coeffs, {}, "geodesic")
+    pieces = None if kf.valid is None else num_valid(kf) - 1
+    traj = Trajectory(kf.times, kf.poses[:-1], coeffs, {}, "geodesic", pieces)
     return with_status(traj, status)

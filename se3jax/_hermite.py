@@ -18,12 +18,15 @@ Node variables (12 per node): ``(δ, dV)`` with ``g ← g exp(δ)``, ``V ← V +
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
 from se3jax._expmap import hermite_coeffs
 from se3jax._metrics import Metric
+from se3jax._ragged import num_valid
 from se3jax._se3 import dexp_inv, exp, inverse, log
 from se3jax._so3 import so3_exp
 from se3jax._trajectory import Trajectory, _twist_and_rate
@@ -35,6 +38,25 @@ QUAD_POINTS = 4
 
 def _mv(M, x):
     return jnp.einsum("...ij,...j->...i", M, x)
+
+
+class HermiteData(NamedTuple):
+    """Per-element data: step length, and for ragged members 1 on valid steps, 0 on padding."""
+
+    h: Float[Array, " E"]
+    on: Float[Array, " E"] | None = None
+
+
+def _last_node(kf, key_idx):
+    """Node of the last valid keyframe (static -1 without a mask)."""
+    return -1 if kf.valid is None else jnp.asarray(key_idx)[num_valid(kf) - 1]
+
+
+def _past_last(kf, key_idx, num_nodes):
+    """True on the padded nodes of a ragged member (None without a mask)."""
+    if kf.valid is None:
+        return None
+    return jnp.arange(num_nodes) > _last_node(kf, key_idx)
 
 
 class HermiteScheme:
@@ -81,17 +103,23 @@ class HermiteScheme:
         R = g0[:3, :3] @ so3_exp(xi[:, :3])
         return A, R
 
-    def element_energy(self, local, h, metric: Metric) -> Float[Array, ""]:
+    def element_energy(self, local, d: HermiteData, metric: Metric) -> Float[Array, ""]:
+        h = d.h
         A, _ = self._accel(local, h, metric)
         w = h * jnp.asarray(self.w, h.dtype)
-        return jnp.sum(w * metric.inner(A, A))
+        e = jnp.sum(w * metric.inner(A, A))
+        return e if d.on is None else d.on * e
 
-    def element_residual(self, local, h, metric: Metric, U) -> Float[Array, " m"]:
+    def element_residual(
+        self, local, d: HermiteData, metric: Metric, U
+    ) -> Float[Array, " m"]:
+        h = d.h
         A, R = self._accel(local, h, metric)
         r = jnp.einsum("ji,qj->qi", U, A)  # Uᵀ A
         r = jnp.concatenate([_mv(R, r[:, :3]), _mv(R, r[:, 3:])], -1)
         w = jnp.sqrt(h * jnp.asarray(self.w, h.dtype))[:, None]
-        return (w * r).reshape(-1)
+        r = (w * r).reshape(-1)
+        return r if d.on is None else d.on * r
 
     # -- problem set-up --------------------------------------------------------
     @staticmethod
@@ -99,25 +127,48 @@ class HermiteScheme:
         g = warm.pose(node_times)
         g = g.at[key_idx].set(kf.poses)  # keyframes exactly
         V = warm.twist(node_times)
+        past = _past_last(kf, key_idx, node_times.shape[0])
+        if past is not None:  # padding: the last valid pose at rest (never evaluated)
+            g = jnp.where(past[:, None, None], kf.poses[num_valid(kf) - 1], g)
+            V = jnp.where(past[:, None], 0, V)
         if kf.twist_start is not None:
             V = V.at[0].set(kf.twist_start)
         if kf.twist_end is not None:
-            V = V.at[-1].set(kf.twist_end)
+            V = V.at[_last_node(kf, key_idx)].set(kf.twist_end)
+        return g, V
+
+    @staticmethod
+    def anchor(state, kf, key_idx):
+        """``state`` with the fixed variables (keyframe poses, end twists) from kf."""
+        g, V = state
+        g = g.at[key_idx].set(kf.poses)
+        if kf.twist_start is not None:
+            V = V.at[0].set(kf.twist_start)
+        if kf.twist_end is not None:
+            V = V.at[_last_node(kf, key_idx)].set(kf.twist_end)
         return g, V
 
     @staticmethod
     def free_mask(kf, num_nodes, key_idx):
         m = jnp.ones((num_nodes, 12), bool)
         m = m.at[key_idx, :6].set(False)
+        past = _past_last(kf, key_idx, num_nodes)
+        if past is not None:
+            m = m & ~past[:, None]
         if kf.twist_start is not None:
             m = m.at[0, 6:].set(False)
         if kf.twist_end is not None:
-            m = m.at[-1, 6:].set(False)
+            m = m.at[_last_node(kf, key_idx), 6:].set(False)
         return m
 
     @staticmethod
     def element_lengths(node_times, kf):
-        return jnp.diff(node_times)
+        h = jnp.diff(node_times)
+        if kf.valid is None:
+            return HermiteData(h)
+        m = (h.shape[0]) // (kf.n - 1)  # steps per keyframe interval
+        on = jnp.arange(h.shape[0]) < (num_valid(kf) - 1) * m
+        return HermiteData(h, on.astype(h.dtype))
 
     @staticmethod
     def num_nodes(node_times) -> int:
@@ -131,4 +182,7 @@ class HermiteScheme:
         coeffs = hermite_coeffs(
             jnp.zeros_like(delta), delta, V[:-1], _mv(dexp_inv(delta), V[1:]), h
         )
-        return Trajectory(node_times, g[:-1], coeffs, info, "min_accel-hermite")
+        pieces = None
+        if kf is not None and kf.valid is not None:
+            pieces = (num_valid(kf) - 1) * (h.shape[0] // (kf.n - 1))
+        return Trajectory(node_times, g[:-1], coeffs, info, "min_accel-hermite", pieces)

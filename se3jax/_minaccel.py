@@ -20,6 +20,7 @@ from se3jax._checks import is_concrete
 from se3jax._expmap import _local as _expmap_local
 from se3jax._fd import FDScheme
 from se3jax._hermite import HermiteScheme
+from se3jax._implicit import implicit_solution
 from se3jax._keyframes import Keyframes
 from se3jax._metrics import Klein, LeftInvariant, Metric, ParkBrockett
 from se3jax._solvers import Problem, energy, gauss_newton, hessian_inertia, newton
@@ -91,42 +92,55 @@ def _check_metric(metric: Metric, solver: str) -> None:
     jax.jit, static_argnames=("scheme_name", "m", "solver", "max_iters", "certify")
 )
 def _solve(kf, metric, tol, *, scheme_name, m, solver, max_iters, certify):
-    dtype = kf.dtype
     scheme = _SCHEMES[scheme_name]()
-    n = kf.n
-    t_nodes = node_times(kf.times, m)
-    key_idx = jnp.arange(n) * m
-    warm = _expmap_local(kf, 8)
-    state0 = scheme.initial_state(kf, warm, t_nodes, key_idx)
-    mask = scheme.free_mask(kf, scheme.num_nodes(t_nodes), key_idx)
-    h = scheme.element_lengths(t_nodes, kf)
-    W = metric.matrix().astype(dtype)
-    U = residual_factor(W) if solver in _MINIMISERS else None
-    p = Problem(scheme, metric, h, mask, U)
-    nn = scheme.num_nodes(t_nodes)
-    # Energy scale for the stopping test (|W| so that it is positive for Klein).
-    S = energy(Problem(scheme, _abs_metric(metric), h, mask, None), state0)
-    # The decrement predicts the energy still to be gained; below one ulp of
-    # the energy it is rounding noise (fine meshes sit there: measured 2e-18·S
-    # at 193 nodes), so the test is tol² relative, floored at eps.
-    fi = jnp.finfo(dtype)
-    thr = (tol * tol + fi.eps) * (S + fi.tiny)
-    blocks = None
-    if solver == "gauss-newton":
-        state, info, _ = gauss_newton(p, state0, nn, max_iters, thr)
-    elif solver == "newton":
-        state, info, blocks = newton(p, state0, nn, max_iters, thr)
-    else:
-        from se3jax._external import solve_external
+    # numpy (static): the implicit-derivative rule must not close over tracers.
+    key_idx = np.arange(kf.n) * m
+    nn = scheme.num_nodes(node_times(kf.times, m))
 
-        state, info = solve_external(p, state0, nn, max_iters, tol, solver)
-    if certify or blocks is not None:
-        n_pos, n_neg, n_zero = hessian_inertia(p, state, nn, blocks)
-        info["inertia"] = jnp.stack([n_pos, n_neg, n_zero])
-        info["is_minimum"] = (n_neg == 0) & (n_zero == 0)
-    info["energy"] = energy(p, state)
-    info["warm_start_energy"] = energy(p, state0)
-    return scheme.trajectory(state, t_nodes, info, kf)
+    def problem(kf, metric, U=None):
+        t_nodes = node_times(kf.times, m)
+        mask = scheme.free_mask(kf, nn, key_idx)
+        return Problem(scheme, metric, scheme.element_lengths(t_nodes, kf), mask, U)
+
+    def run(kf, metric, tol):
+        dtype = kf.dtype
+        t_nodes = node_times(kf.times, m)
+        warm = _expmap_local(kf, 8)
+        state0 = scheme.initial_state(kf, warm, t_nodes, key_idx)
+        W = metric.matrix().astype(dtype)
+        U = residual_factor(W) if solver in _MINIMISERS else None
+        p = problem(kf, metric, U)
+        # Energy scale for the stopping test (|W| so that it is positive for Klein).
+        S = energy(problem(kf, _abs_metric(metric)), state0)
+        # The decrement predicts the energy still to be gained; below one ulp of
+        # the energy it is rounding noise (fine meshes sit there: measured
+        # 2e-18·S at 193 nodes), so the test is tol² relative, floored at eps.
+        fi = jnp.finfo(dtype)
+        thr = (tol * tol + fi.eps) * (S + fi.tiny)
+        blocks = None
+        if solver == "gauss-newton":
+            state, info, _ = gauss_newton(p, state0, nn, max_iters, thr)
+        elif solver == "newton":
+            state, info, blocks = newton(p, state0, nn, max_iters, thr)
+        else:
+            from se3jax._external import solve_external
+
+            state, info = solve_external(p, state0, nn, max_iters, tol, solver)
+        if certify or blocks is not None:
+            n_pos, n_neg, n_zero = hessian_inertia(p, state, nn, blocks)
+            info["inertia"] = jnp.stack([n_pos, n_neg, n_zero])
+            info["is_minimum"] = (n_neg == 0) & (n_zero == 0)
+        info["warm_start_energy"] = energy(p, state0)
+        return state, info
+
+    # Derivatives of the optimum by the implicit function theorem (_implicit.py),
+    # not through the iterations.
+    anchor = lambda state, kf: scheme.anchor(state, kf, key_idx)  # noqa: E731
+    solve = implicit_solution(run, problem, anchor, scheme, nn)
+    state, info = solve(kf, metric, tol)
+    info = dict(info)
+    info["energy"] = energy(problem(kf, metric), state)
+    return scheme.trajectory(state, node_times(kf.times, m), info, kf)
 
 
 def min_accel(

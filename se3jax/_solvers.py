@@ -147,10 +147,19 @@ def _newton_linearize(p: Problem, state, num_nodes: int, with_hessian: bool = Tr
 
 
 def _damp(D, mu):
-    # Tiny Levenberg term relative to the largest curvature: guards exactly
-    # singular directions without changing the converged point.
-    scale = jnp.max(jnp.abs(jax.vmap(jnp.diagonal)(D)))
-    return D + mu * scale * jnp.eye(D.shape[-1], dtype=D.dtype)
+    # Tiny Marquardt term, each variable damped relative to its own curvature:
+    # guards exactly singular directions without changing the converged point,
+    # and leaves the step invariant to the units of the variables. (Damping by
+    # mu·max|diag| was not: with positions in 1e6 units and β scaled by 1e-12,
+    # the same problem, translation curvatures sit 1e12 below the rotational
+    # ones, the damping swamped them and Gauss–Newton ran 50 iterations without
+    # converging where it needs 6; a floor relative to the largest diagonal did
+    # the same in float32 once lengths and times were both rescaled.) The
+    # absolute floor tiny/eps keeps an exactly zero diagonal damped by a
+    # normal number.
+    fi = jnp.finfo(D.dtype)
+    d = jnp.maximum(jnp.abs(jax.vmap(jnp.diagonal)(D)), fi.tiny / fi.eps)
+    return D + mu * jax.vmap(jnp.diag)(d)
 
 
 class _Carry(NamedTuple):
@@ -169,8 +178,9 @@ class _Carry(NamedTuple):
 def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
     """Shared loop: linearise; stop if the decrement passes; else solve, backtrack, step.
 
-    The stopping test is evaluated at the state that is returned, so
-    ``converged`` is never claimed for a state that was not tested. One
+    ``converged`` means the stopping test passed at the last linearisation;
+    the state returned is that point plus its full step when the step does not
+    raise the merit (it only improves it), else the tested point itself. One
     linearisation per iteration (a single copy in the compiled graph).
     """
     eps = jnp.finfo(_dtype(p)).eps
@@ -222,7 +232,15 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
         alpha, v, _ = jax.lax.while_loop(
             ls_cond, ls_body, (jnp.asarray(1.0, dtype), v1, 0)
         )
-        take = armijo(alpha, v) & ok & ~converged
+        # At convergence the full step is still taken when it does not raise
+        # the merit: the test passed at c.state, and the energy test alone
+        # leaves the state only sqrt(eps)-accurate (fine meshes hit the eps
+        # floor), which finite differences of the solution would see.
+        # (With slack beyond the rounding of the merit's sum, so that rounding
+        # does not decide: 1e3 ulps, plus the stopping tolerance for GN.)
+        slack = 1e3 * eps * jnp.abs(value) + (0 if merit_is_grad else thr)
+        polish = converged & (v1 <= value + slack)
+        take = ok & ((armijo(alpha, v) & ~converged) | polish)
         new_state = jax.tree.map(
             lambda a, b: jnp.where(take, a, b),
             p.scheme.retract(c.state, alpha * step),
@@ -231,7 +249,16 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
         stalled = ~converged & ~take
         history = c.history.at[c.it].set(Eval)
         return _Carry(
-            new_state, Eval, dec, gnorm, c.it + take, converged, stalled, D, Ls, history
+            new_state,
+            Eval,
+            dec,
+            gnorm,
+            c.it + (take & ~converged),
+            converged,
+            stalled,
+            D,
+            Ls,
+            history,
         )
 
     def cond(c):

@@ -19,7 +19,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, ArrayLike, Float, Int
 
 from se3jax._metrics import Metric
 from se3jax._se3 import dexp, exp
@@ -37,9 +37,12 @@ class Trajectory(eqx.Module):
         info: a dict of solver diagnostics (arrays), e.g. ``iterations``,
             ``converged``; empty for closed-form methods.
         method: the name of the method that produced it (static).
+        num_pieces: number of valid pieces (a scalar int array), or None for
+            all K. Set for members of a ragged batch (:func:`se3jax.stack`): the
+            pieces past it are padding, never evaluated, and ``t1`` is
+            ``knots[num_pieces]``.
 
-    Outside ``[knots[0], knots[-1]]`` the end pieces' polynomials are
-    extrapolated.
+    Outside ``[t0, t1]`` the end pieces' polynomials are extrapolated.
     """
 
     knots: Float[Array, " K1"]  # leading space: a shape, not a forward reference
@@ -47,13 +50,17 @@ class Trajectory(eqx.Module):
     coeffs: Float[Array, "K 4 6"]
     info: dict = eqx.field(default_factory=dict)
     method: str = eqx.field(static=True, default="")
+    num_pieces: Int[Array, ""] | None = None
+
+    def _last_piece(self):
+        if self.num_pieces is None:
+            return self.knots.shape[0] - 2
+        return self.num_pieces - 1
 
     def _locate(self, t: ArrayLike):
         t = jnp.asarray(t, dtype=self.knots.dtype)
         k = jnp.clip(
-            jnp.searchsorted(self.knots, t, side="right") - 1,
-            0,
-            self.knots.shape[0] - 2,
+            jnp.searchsorted(self.knots, t, side="right") - 1, 0, self._last_piece()
         )
         return k, t - self.knots[k]
 
@@ -111,7 +118,12 @@ class Trajectory(eqx.Module):
         t = a + 0.5 * h * (x + 1)  # (K, q)
         V, Vd = self.twist_and_rate(t)
         A = metric.covariant_accel(V, Vd)
-        return jnp.sum(0.5 * h * w * metric.inner(A, A))
+        density = metric.inner(A, A)
+        if self.num_pieces is not None:  # padding pieces evaluate piece K-1's cubic
+            density = jnp.where(
+                jnp.arange(h.shape[0])[:, None] < self.num_pieces, density, 0
+            )
+        return jnp.sum(0.5 * h * w * density)
 
     @property
     def t0(self) -> Float[Array, ""]:
@@ -121,7 +133,7 @@ class Trajectory(eqx.Module):
     @property
     def t1(self) -> Float[Array, ""]:
         """End time."""
-        return self.knots[-1]
+        return self.knots[self._last_piece() + 1]
 
 
 def _twist_and_rate(xi, dxi, ddxi):

@@ -1,0 +1,115 @@
+"""Derivatives of a discrete optimum by the implicit function theorem.
+
+The solvers return a state ``x*`` whose free variables make the discrete energy
+stationary. Write the state near ``x*`` as
+
+    x(z, θ) = retract(anchor(x*, θ), z),
+
+where θ is everything the problem depends on (keyframes, times, end twists,
+metric), ``anchor`` overwrites the fixed variables (keyframe poses, prescribed
+end twists) with their values from θ, and z holds the per-node retraction
+coordinates (zero on fixed variables). Stationarity ``∇_z e(0, θ) = 0`` with
+``e(z, θ) = J(x(z, θ); θ)`` gives
+
+    ż = −H⁻¹ (∂_θ ∇_z e) θ̇,      ẋ = ∂_θ x · θ̇ + ∂_z x · ż,
+
+H the exact banded Hessian ``∇²_zz e`` at the optimum (the matrix Newton's
+method uses). This is a ``jax.custom_jvp``: forward mode is the rule above and
+reverse mode is its transpose, with the banded solve wrapped in
+``jax.lax.custom_linear_solve`` (H is symmetric, so the adjoint is the same
+solve). The solver's iterations are never differentiated: the gradient costs
+one Hessian evaluation and one banded solve, and its memory does not grow
+with the iteration count.
+
+The rule is exact only at a stationary point: differentiate converged solves
+(``traj.info["converged"]``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from se3jax import _banded as bd
+from se3jax._solvers import Problem, _newton_linearize, _solve
+
+__all__ = ["implicit_solution"]
+
+
+def _banded_matvec(D, Ls, x):
+    if len(Ls) == 2:  # pentadiagonal: regroup pairs of nodes into tridiagonal
+        n = D.shape[0]
+        D2, L2 = bd.group_pairs(D, Ls[0], Ls[1])
+        return bd.ungroup(bd.block_tridiag_matvec(D2, L2, bd.group_rhs(x)), n)
+    return bd.block_tridiag_matvec(D, Ls[0], x)
+
+
+def _zero_tangent(x):
+    x = jnp.asarray(x)
+    if jnp.issubdtype(x.dtype, jnp.inexact):
+        return jnp.zeros_like(x)
+    return np.zeros(x.shape, jax.dtypes.float0)
+
+
+def implicit_solution(
+    run: Callable,
+    problem: Callable[..., Problem],
+    anchor: Callable,
+    scheme,
+    num_nodes: int,
+) -> Callable:
+    """Wrap a solver so that its solution differentiates implicitly.
+
+    Args:
+        run: ``run(kf, metric, tol) -> (state, info)``, the iterative solve
+            (never differentiated).
+        problem: ``problem(kf, metric) -> Problem`` with the energy's
+            dependence on θ (step lengths from the times, the metric, the free
+            mask); ``U`` unused.
+        anchor: ``anchor(state, kf) -> state`` with the fixed variables
+            replaced by their values from ``kf``.
+        scheme: the discretisation (``retract``, ``nvar``, ``width``).
+        num_nodes: number of nodes (static).
+
+    Returns:
+        ``solve(kf, metric, tol) -> (state, info)`` with the same primal values
+        as ``run`` and the implicit derivative of ``state`` (``info`` and
+        ``tol`` carry no derivative).
+    """
+
+    @jax.custom_jvp
+    def solve(kf, metric, tol):
+        return run(kf, metric, tol)
+
+    @solve.defjvp
+    def solve_jvp(primals, tangents):
+        kf, metric, tol = primals
+        dkf, dmetric, _ = tangents
+        state, info = run(kf, metric, tol)
+        state = jax.lax.stop_gradient(state)
+
+        def grad_z(kf, metric):
+            p = problem(kf, metric)
+            return _newton_linearize(p, anchor(state, kf), num_nodes, False)[3]
+
+        _, g_dot = jax.jvp(grad_z, (kf, metric), (dkf, dmetric))
+        _, D, Ls, _ = _newton_linearize(problem(kf, metric), state, num_nodes)
+
+        z_dot = -jax.lax.custom_linear_solve(
+            lambda v: _banded_matvec(D, Ls, v),
+            g_dot,
+            lambda _, b: _solve(D, Ls, b, spd=False)[0],
+            symmetric=True,
+        )
+
+        def place(kf, z):
+            return scheme.retract(anchor(state, kf), z)
+
+        z0 = jnp.zeros_like(z_dot)
+        _, state_dot = jax.jvp(place, (kf, z0), (dkf, z_dot))
+        return (state, info), (state_dot, jax.tree.map(_zero_tangent, info))
+
+    return solve
