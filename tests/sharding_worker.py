@@ -43,6 +43,19 @@ poses_sh, conv_sh = compiled(sharded_in)
 one = jax.devices()[0]
 poses_1, conv_1 = jax.jit(jax.vmap(solve))(jax.device_put(batch, one))
 
+# The same per-device shapes on one device: each shard against its own solve.
+per = B // len(jax.devices())
+f16 = jax.jit(jax.vmap(solve))
+same_shape_diff = 0.0
+for k in range(len(jax.devices())):
+    part = jax.tree.map(lambda x, k=k: x[k * per : (k + 1) * per], batch)
+    p16, _ = f16(jax.device_put(part, one))
+    d = np.max(np.abs(np.asarray(poses_sh)[k * per : (k + 1) * per] - np.asarray(p16)))
+    same_shape_diff = max(same_shape_diff, float(d))
+member_diff = np.max(
+    np.abs(np.asarray(poses_sh) - np.asarray(poses_1)).reshape(B, -1), axis=1
+)
+
 hlo = compiled.as_text()
 print(
     json.dumps(
@@ -51,6 +64,9 @@ print(
             "max_diff": float(
                 np.max(np.abs(np.asarray(poses_sh) - np.asarray(poses_1)))
             ),
+            "max_diff_same_shapes": same_shape_diff,
+            "members_differing": int(np.sum(member_diff > 1e-12)),
+            "median_member_diff": float(np.median(member_diff)),
             "all_converged": bool(jnp.all(conv_sh)) and bool(jnp.all(conv_1)),
             "out_spec": str(poses_sh.sharding.spec),
             "out_devices": len(poses_sh.sharding.device_set),

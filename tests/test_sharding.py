@@ -30,9 +30,16 @@ def test_sharded_batch_matches_one_device_and_is_partitioned():
     print(res)
     assert res["devices"] == 4
     assert res["all_converged"]
-    # Each device solved its own 16 members: same arithmetic, same answer.
-    assert res["max_diff"] <= 1e-12
-    assert res["out_spec"] == "PartitionSpec('batch',)"
+    # Each device solved its own 16 members with the one-device answer. Not
+    # bitwise for every member: the partitioned program is compiled apart, and
+    # a rounding-level difference can move a stopping decision by one step
+    # (measured: 3 members of 64 differ, at most by 1.1e-9; median 9e-16), so
+    # the test is the solver tolerance for all, rounding for almost all.
+    assert res["max_diff"] <= 1e-8
+    assert res["max_diff_same_shapes"] <= 1e-8
+    assert res["members_differing"] <= 8
+    assert res["median_member_diff"] <= 1e-13
+    assert res["out_spec"] in ("P('batch',)", "PartitionSpec('batch',)")
     assert res["out_devices"] == 4
     assert res["shard_shapes"] == ["(16, 9, 4, 4)"]
     # The compiled module itself works on per-device shapes (SPMD-partitioned).
