@@ -83,8 +83,9 @@ def _build_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
         "--method",
         choices=METHODS,
         default="expmap",
-        help="expmap: exp-map spline (§3, C²); geodesic: screw motions between "
-        "keyframes (C⁰); min-accel: minimum acceleration (§4). Default: %(default)s",
+        help="expmap: exp-map spline (§3, C²); geodesic: Park–Brockett geodesics "
+        "between keyframes (rotation at a constant rate, position on straight "
+        "lines; C⁰); min-accel: minimum acceleration (§4). Default: %(default)s",
     )
     ip.add_argument(
         "--metric",

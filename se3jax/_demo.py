@@ -5,8 +5,11 @@ body twists at the ends. Each available method interpolates the motion; the
 demo prints the energy of every trajectory under the Park–Brockett metric and
 the Klein form, checks the paper's claim that all schemes share the planar
 rotation θ(t) (the clamped cubic spline through the keyframe angles), and draws
-Figure 1: (a) piecewise geodesics, (b) minimum acceleration under Park–Brockett,
-(c) the exp-map spline, (d) minimum acceleration under the Klein form.
+Figure 1: (a) piecewise geodesics of the Park–Brockett metric (the paper's
+metric (8): between consecutive keyframes the rotation turns at a constant rate
+and the body origin moves on the straight line at constant speed), (b) minimum
+acceleration under Park–Brockett, (c) the exp-map spline, (d) minimum
+acceleration under the Klein form.
 
 Used by ``se3jax demo`` and ``scripts/figure1.py``.
 """
@@ -50,13 +53,13 @@ _SUBSTEPS = 16
 
 #: Figure-1 panels in the paper's order: (key of ``trajectories``, title).
 PANELS = (
-    ("geodesic", "(a) piecewise geodesics"),
+    ("geodesic", "(a) piecewise geodesics, Park–Brockett metric (8)"),
     ("min_accel_pb", "(b) minimum acceleration, Park–Brockett"),
     ("expmap", "(c) exponential-map spline"),
     ("min_accel_klein", "(d) minimum acceleration, Klein form"),
 )
 _LABELS = {
-    "geodesic": "piecewise geodesics",
+    "geodesic": "piecewise geodesics, Park–Brockett",
     "min_accel_pb": "min. accel., Park–Brockett",
     "expmap": "exp-map spline",
     "min_accel_klein": "min. accel., Klein form",
@@ -105,6 +108,8 @@ def paper_keyframes(dtype=None) -> sj.Keyframes:
 def compute_trajectories(kf: sj.Keyframes) -> dict[str, sj.Trajectory]:
     """The four methods of Figure 1 on ``kf``, keyed as in :data:`PANELS`.
 
+    The piecewise geodesics are those of Park–Brockett (``sj.geodesic_path``'s
+    default), as in the paper's Figure 1a, not the screw motions (Klein).
     Minimum acceleration uses Hermite elements with 8 steps per keyframe
     interval: Park–Brockett (α = β = 1) by Gauss–Newton, the Klein form's
     stationary curve by Newton.
@@ -332,6 +337,7 @@ def run_demo(output: str) -> int:
     kf = paper_keyframes(jnp.float64)
     trajs = compute_trajectories(kf)
     energies = {key: [float(e) for e in _energies(traj)] for key, traj in trajs.items()}
+    screw_pb = float(_energies(eqx.filter_jit(sj.geodesic_path)(kf, sj.Klein()))[0])
     na = "not yet available"
 
     print("Žefran & Kumar §5: the planar example, keyframes at t = 0, 1/2, 1")
@@ -350,8 +356,12 @@ def run_demo(output: str) -> int:
         "energy of every planar motion is identically 0."
     )
     print(
-        "  (The piecewise geodesics' energy counts the smooth segments only; its "
-        "twist jumps at t = 1/2.)"
+        "  The Park–Brockett geodesics have zero covariant acceleration on each "
+        "segment: their\n  Park–Brockett energy is 0 up to the representation "
+        "(16 Hermite sub-pieces per segment);\n  it counts the smooth segments "
+        "only (the twist jumps at t = 1/2). The screw motions\n  between the "
+        "same keyframes (the Klein form's geodesics,\n  sj.geodesic_path(kf, "
+        f"sj.Klein())) have Park–Brockett energy {screw_pb:.6g}."
     )
     print()
 

@@ -55,7 +55,10 @@ def _check_energy_table(out: str, available: set[str]) -> None:
                 assert _NUMBER.fullmatch(cell), cell
                 assert math.isfinite(float(cell)), cell
             pb, klein = map(float, cells)
-            assert pb > 0
+            if key == "geodesic":  # Park–Brockett geodesics: zero covariant accel.
+                assert 0 <= pb < 1e-5
+            else:
+                assert pb > 1e3
             assert abs(klein) < 1e-6 * max(pb, 1.0)
         else:
             assert "not yet available" in " ".join(cells)

@@ -254,9 +254,10 @@ def test_energy_quadrature_converged():
         np.testing.assert_allclose(e16, e64, rtol=1e-10)
 
 
-def test_geodesic_path():
+def test_geodesic_path_klein_screws():
+    # sj.Klein(): screw motions (the default, Park–Brockett: tests/test_geodesic.py)
     kf = random_keyframes(8, n=5)
-    g = sj.geodesic_path(kf)
+    g = sj.geodesic_path(kf, sj.Klein())
     np.testing.assert_allclose(g.pose(kf.times), kf.poses, atol=1e-11)
     # Constant body twist log(Aᵢ⁻¹Aᵢ₊₁)/hᵢ on each segment, zero twist rate.
     mid = 0.5 * (kf.times[:-1] + kf.times[1:])
@@ -271,7 +272,9 @@ def test_geodesic_path():
     )
     # grad through it
     gr = jax.grad(
-        lambda P: jnp.sum(sj.geodesic_path(sj.Keyframes(P, kf.times)).pose(mid))
+        lambda P: jnp.sum(
+            sj.geodesic_path(sj.Keyframes(P, kf.times), sj.Klein()).pose(mid)
+        )
     )(kf.poses)
     assert np.isfinite(gr).all()
 
