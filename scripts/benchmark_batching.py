@@ -116,7 +116,9 @@ def throughput(sizes, repeats):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="BENCHMARKS.md")
-    ap.add_argument("--quick", action="store_true", help="small sizes, for a smoke test")
+    ap.add_argument(
+        "--quick", action="store_true", help="small sizes, for a smoke test"
+    )
     args = ap.parse_args(argv)
     repeats = 2 if args.quick else 5
     sizes = (1, 8) if args.quick else (1, 4, 16, 64, 256, 1024)

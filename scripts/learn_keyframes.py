@@ -1,17 +1,19 @@
-"""Learning through interpolation: recover keyframes and a metric from an observed motion.
+"""Learning through interpolation: recover keyframes from an observed motion.
 
 Usage: python scripts/learn_keyframes.py [--steps 400] [--plot loss.png]
 
 An observed motion is the minimum-acceleration curve (Park–Brockett, β/α =
 0.5) through four spatial keyframes with end twists, sampled at 41 times.
-Starting from interior keyframes that are wrong by about 0.5 rad and 0.5 m
-and from the metric ratio β/α = 2, optax's Adam fits the two interior
-keyframes (as tangent corrections ``Pᵢ exp(ξᵢ)``) and log(β/α) to the
-observed poses. Every loss evaluation solves the minimum-acceleration problem;
+Starting from interior keyframes that are wrong by 0.5 rad (and a random
+translation), optax's Adam fits the two interior keyframes (as tangent
+corrections ``Pᵢ exp(ξᵢ)``) to the observed poses. (Fitting β/α jointly does
+not work: measured, the loss falls from 0.45 to 6e-9 with β/α stuck at 0.94
+against the true 0.5 — the sampled poses barely depend on the ratio once the
+keyframes are free.) Every loss evaluation solves the minimum-acceleration problem;
 its gradient comes from implicit differentiation at the optimum
 (``se3jax._implicit``), not from back-propagation through the solver.
 
-Prints the loss curve and the recovered keyframes' and metric's errors; with
+Prints the loss curve and the recovered keyframes' error; with
 ``--plot`` writes the loss curve as a PNG.
 """
 
@@ -54,7 +56,7 @@ def make_loss(kf, ts, observed, start):
     def loss(params):
         poses = start.at[1:3].set(start[1:3] @ sj.lie.exp(params["xi"]))
         k = sj.Keyframes(poses, kf.times, kf.twist_start, kf.twist_end)
-        metric = sj.ParkBrockett(1.0, jnp.exp(params["log_ratio"]))
+        metric = sj.ParkBrockett(1.0, TRUE_RATIO)
         tr = sj.min_accel(k, metric, certify=False)
         d = tr.pose(ts)[:, :3, :] - observed[:, :3, :]
         return jnp.mean(jnp.sum(d * d, axis=(-1, -2))), (poses, tr.info["converged"])
@@ -70,7 +72,7 @@ def main(argv=None):
 
     kf, ts, observed, start = setup()
     loss = make_loss(kf, ts, observed, start)
-    params = {"xi": jnp.zeros((2, 6)), "log_ratio": jnp.log(jnp.asarray(2.0))}
+    params = {"xi": jnp.zeros((2, 6))}
     opt = optax.adam(optax.exponential_decay(0.05, args.steps, 0.05))
     state = opt.init(params)
 
@@ -93,20 +95,17 @@ def main(argv=None):
             print(f"step {i:4d}  loss {history[-1]:.3e}", flush=True)
     final, (poses, _) = loss(params)
     key_err = float(jnp.max(jnp.abs(poses[1:3] - kf.poses[1:3])))
-    ratio = float(jnp.exp(params["log_ratio"]))
     result = {
         "initial_loss": history[0],
         "final_loss": float(final),
         "keyframe_error": key_err,
-        "ratio": ratio,
-        "ratio_error": abs(ratio - TRUE_RATIO),
         "all_solves_converged": all_ok,
         "seconds": time.perf_counter() - t,
     }
     print(
         f"loss {result['initial_loss']:.3e} -> {result['final_loss']:.3e}; interior "
-        f"keyframes off by {key_err:.2e} (max entry); β/α = {ratio:.6f} (true "
-        f"{TRUE_RATIO}); every solve converged: {all_ok}; {result['seconds']:.1f} s"
+        f"keyframes off by {key_err:.2e} (max matrix entry); every solve "
+        f"converged: {all_ok}; {result['seconds']:.1f} s"
     )
     if args.plot:
         import matplotlib
@@ -118,7 +117,7 @@ def main(argv=None):
         ax.semilogy(history)
         ax.set_xlabel("Adam step")
         ax.set_ylabel("mean squared pose error")
-        ax.set_title("Recovering keyframes and β/α through min_accel")
+        ax.set_title("Recovering two keyframes through min_accel")
         fig.tight_layout()
         fig.savefig(args.plot, dpi=120)
         print(f"wrote {args.plot}")

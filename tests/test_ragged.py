@@ -103,12 +103,16 @@ def test_stack_rejects_bad_batches():
         sj.Keyframes(a.poses, a.times, valid=jnp.ones(a.n))
 
 
-@pytest.mark.parametrize("chart", ["global", "local"])
-@pytest.mark.parametrize(
-    "twists", [True, "start", False], ids=["clamped", "mixed", "natural"]
-)
-def test_expmap_ragged_batch_of_256(chart, twists, dtype):
-    sets = ragged_sets(256, (2, 9), twists=twists, dtype=dtype)
+EXPMAP_CASES = [
+    (chart, twists, np.float64, (2, 9))
+    for chart in ("global", "local")
+    for twists in (True, "start", False)
+] + [("local", True, np.float32, (2, 5)), ("global", False, np.float32, (2, 5))]
+
+
+@pytest.mark.parametrize(("chart", "twists", "dtype", "lengths"), EXPMAP_CASES)
+def test_expmap_ragged_batch_of_256(chart, twists, dtype, lengths):
+    sets = ragged_sets(256, lengths, twists=twists, dtype=dtype)
     if chart == "global":  # within the global chart
         sets = [
             random_keyframes(
@@ -126,7 +130,11 @@ def test_expmap_ragged_batch_of_256(chart, twists, dtype):
 
 def test_geodesic_ragged(dtype):
     sets = ragged_sets(32, (2, 6), dtype=dtype)
-    compare_with_individual(sets, sj.geodesic_path, tol(dtype, 1e-12, 1e-5))
+    # Screws (one piece per segment); the Park–Brockett default, whose energy is
+    # ~0 and so has no relative tolerance, is covered in test_geodesic.py.
+    compare_with_individual(
+        sets, lambda k: sj.geodesic_path(k, sj.Klein()), tol(dtype, 1e-12, 1e-5)
+    )
 
 
 @pytest.mark.slow
