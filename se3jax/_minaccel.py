@@ -72,6 +72,28 @@ def _abs_metric(metric: Metric) -> Metric:
     return LeftInvariant((Q * jnp.abs(lam)) @ Q.T)
 
 
+def _rounding_energy(kf, metric: Metric, t_nodes):
+    """Energy of a rounding-level covariant acceleration: a floor for the stopping test.
+
+    A body at rest away from the origin (identical poses, zero twists) has an
+    energy that is pure rounding, and so is its decrement: measured 4.5e-41
+    and 3.4e-42 for a pose one unit from the origin, where the relative test
+    alone never passes and the exact answer came back with converged=False.
+    Acceleration scales ``10 eps (1/h² + |ω|/h)`` and ``10 eps (|p|/h² + |v|/h)``
+    (h the shortest step, |p| the largest keyframe position, |ω|, |v| the end
+    twists): unit-consistent, and far below any motion that is not rounding.
+    """
+    eps = jnp.finfo(kf.dtype).eps
+    h = jnp.min(jnp.diff(t_nodes))
+    P = jnp.max(jnp.abs(kf.poses[..., :3, 3]))
+    tw = [jnp.abs(x) for x in (kf.twist_start, kf.twist_end) if x is not None]
+    w = jnp.max(jnp.stack([x[:3] for x in tw])) if tw else 0.0
+    v = jnp.max(jnp.stack([x[3:] for x in tw])) if tw else 0.0
+    one = jnp.ones(3, kf.dtype)
+    a = 10 * eps * jnp.concatenate([(1 / h + w) / h * one, (P / h + v) / h * one])
+    return (kf.times[-1] - kf.times[0]) * _abs_metric(metric).inner(a, a)
+
+
 def _check_metric(metric: Metric, solver: str) -> None:
     if not isinstance(metric, Metric):
         raise ValueError(
@@ -116,7 +138,9 @@ def _solve(kf, metric, tol, *, scheme_name, m, solver, max_iters, certify):
         # the energy it is rounding noise (fine meshes sit there: measured
         # 2e-18·S at 193 nodes), so the test is tol² relative, floored at eps.
         fi = jnp.finfo(dtype)
-        thr = (tol * tol + fi.eps) * (S + fi.tiny)
+        thr = (tol * tol + fi.eps) * (S + fi.tiny) + _rounding_energy(
+            kf, metric, t_nodes
+        )
         blocks = None
         if solver == "gauss-newton":
             state, info, _ = gauss_newton(p, state0, nn, max_iters, thr)

@@ -1,8 +1,8 @@
 """Bad input: one test per fault, eagerly, under jit and under vmap (checks="status").
 
 Eager checks cost no compilation; the jit/vmap tests use the cheap closed-form
-methods, except two min_accel solves (one vmapped status batch, one solve of
-NaN input that bypasses validation) that share a small fixed shape.
+methods, except one vmapped min_accel batch (checks="status"). The solver's own
+honesty on NaN input is in test_hard_cases.py (it reuses a compilation there).
 """
 
 import functools
@@ -391,22 +391,3 @@ def test_vmap_min_accel_status():
     for i in (0, 2):
         np.testing.assert_array_equal(out.coeffs[i], all_good.coeffs[i])
         np.testing.assert_array_equal(out.info["energy"][i], all_good.info["energy"][i])
-
-
-def test_solver_meeting_nan_stops_and_says_so():
-    # Validation bypassed (the private solve): the solver must not claim success.
-    from se3jax._minaccel import _solve
-
-    kf = sj.Keyframes(*bad("poses", (1, 0, 3), np.nan), checks="status")
-    tr = _solve(
-        kf,
-        sj.ParkBrockett(),
-        jnp.asarray(1e-9),
-        scheme_name="hermite",
-        m=2,
-        solver="gauss-newton",
-        max_iters=50,
-        certify=False,
-    )
-    assert not bool(tr.info["converged"])
-    assert bool(tr.info["stalled"]) or int(tr.info["iterations"]) < 50
