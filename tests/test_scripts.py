@@ -1,0 +1,24 @@
+"""The example scripts run and do what they claim (slow: each compiles min_accel)."""
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+def load(name):
+    spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.slow
+def test_learning_through_min_accel_converges():
+    res = load("learn_keyframes").main(["--steps", "200"])
+    assert res["all_solves_converged"]
+    assert res["initial_loss"] > 0.1  # a poor start (0.5 rad off)
+    assert res["final_loss"] < 1e-8 * res["initial_loss"]
+    assert res["keyframe_error"] < 1e-4
