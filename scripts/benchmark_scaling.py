@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
-import statistics
 import sys
 import time
 
@@ -29,16 +27,7 @@ from helpers import random_keyframes  # noqa: E402
 import se3jax as sj  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(__file__))
-from _bench_md import write_section  # noqa: E402
-
-
-def _time(fn, repeats=5):
-    out = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn())
-        out.append(time.perf_counter() - t)
-    return statistics.median(out)
+from _bench_md import machine, median_time, write_section  # noqa: E402
 
 
 def run(schemes=("hermite", "fd"), ms=(32, 64, 128, 256, 512)):
@@ -56,7 +45,7 @@ def run(schemes=("hermite", "fd"), ms=(32, 64, 128, 256, 512)):
             tr = sj.min_accel(kf, scheme=scheme, samples_per_segment=m, certify=False)
             jax.block_until_ready(tr.coeffs)
             compile_s = time.perf_counter() - t
-            run_s = _time(solve)
+            run_s = median_time(solve)
             rows.append(
                 (
                     scheme,
@@ -80,8 +69,7 @@ def main(argv=None):
     lines = [
         "## min_accel: cost against samples per segment",
         "",
-        f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-        f"jax {jax.__version__}, backend {jax.default_backend()}.",
+        f"Machine: {machine()}.",
         "Command: `python scripts/benchmark_scaling.py`. One spatial problem (n = 4, end "
         "twists), Park–Brockett, Gauss–Newton, float64; run time is the median of 5 "
         "solves after compilation.",
