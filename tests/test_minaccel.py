@@ -17,6 +17,15 @@ from scipy.interpolate import CubicSpline
 
 import se3jax as sj
 
+
+@pytest.fixture(autouse=True)
+def _release_compiled_code_each_test():
+    """This module compiles more executables than one process can map (it hit
+    vm.max_map_count inside XLA with the per-module clearing of conftest)."""
+    yield
+    jax.clear_caches()
+
+
 L = sj.lie
 TS = np.linspace(0.0, 1.0, 1001)
 
