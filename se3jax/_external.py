@@ -59,13 +59,18 @@ def solve_external(
         def body(c):
             z, st, it, _ = c
             v, g = vg(z, state=st)
-            upd, st = opt.update(g, st, z, value=v, grad=g, value_fn=f)
-            z = optax.apply_updates(z, upd) * valid
-            return z, st, it + 1, jnp.sqrt(jnp.sum(g * g))
+            gn = jnp.sqrt(jnp.sum(g * g))
+            # The test is made where the state is returned: stop before the
+            # update once |g| passes, so ``converged`` describes the answer.
+            done = gn <= gtol
+            upd, st1 = opt.update(g, st, z, value=v, grad=g, value_fn=f)
+            z1 = optax.apply_updates(z, upd) * valid
+            z, st = jax.tree.map(lambda a, b: jnp.where(done, a, b), (z, st), (z1, st1))
+            return z, st, it + (~done).astype(it.dtype), gn
 
         def cond(c):
             _, _, it, gn = c
-            return (it < max_iters) & (gn > gtol)
+            return (it < max_iters) & ~(gn <= gtol)
 
         init = (
             z0,
@@ -94,14 +99,16 @@ def solve_external(
 
         def body(c):
             z, s, it, _ = c
-            z, s = lm.update(z, s)
-            z = z * valid
-            g = jax.grad(f)(z)
-            return z, s, it + 1, jnp.sqrt(jnp.sum(g * g))
+            gn = jnp.sqrt(jnp.sum(jax.grad(f)(z) ** 2))
+            done = gn <= gtol  # tested at the state returned, as for L-BFGS
+            z1, s1 = lm.update(z, s)
+            z1 = z1 * valid
+            z, s = jax.tree.map(lambda a, b: jnp.where(done, a, b), (z, s), (z1, s1))
+            return z, s, it + (~done).astype(it.dtype), gn
 
         def cond(c):
             _, _, it, gn = c
-            return (it < max_iters) & (gn > gtol)
+            return (it < max_iters) & ~(gn <= gtol)
 
         init = (z0, st, jnp.asarray(0, jnp.int32), jnp.asarray(jnp.inf, z0.dtype))
         z, _, it, _ = jax.lax.while_loop(cond, body, init)

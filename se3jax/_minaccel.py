@@ -134,11 +134,14 @@ def _solve(kf, metric, tol, *, scheme_name, m, solver, max_iters, certify):
         p = problem(kf, metric, U)
         # Energy scale for the stopping test (|W| so that it is positive for Klein).
         S = energy(problem(kf, _abs_metric(metric)), state0)
-        # The decrement predicts the energy still to be gained; below one ulp of
-        # the energy it is rounding noise (fine meshes sit there: measured
-        # 2e-18·S at 193 nodes), so the test is tol² relative, floored at eps.
+        # The decrement predicts the energy still to be gained; near one ulp of
+        # the energy it is rounding noise: measured from 2e-18·S (193 nodes) up
+        # to 0.7 eps·S (n = 4, default m), where one more or one fewer iteration was
+        # decided by the order of a sum (padded against unpadded batches). So
+        # the test is tol² relative, floored at 32 eps, clear of that noise;
+        # the polishing step at convergence restores full accuracy.
         fi = jnp.finfo(dtype)
-        thr = (tol * tol + fi.eps) * (S + fi.tiny) + _rounding_energy(
+        thr = (tol * tol + 32 * fi.eps) * (S + fi.tiny) + _rounding_energy(
             kf, metric, t_nodes
         )
         blocks = None
@@ -200,7 +203,7 @@ def min_accel(
         max_iters: iteration cap (static).
         tol: relative tolerance; the banded solvers stop when the Gauss–Newton
             decrement ``gᵀ(JᵀJ)⁻¹g`` (the energy still to be gained), or for
-            Newton ``|g||H⁻¹g|``, is below ``tol² + eps`` times the warm start's
+            Newton ``|g||H⁻¹g|``, is below ``tol² + 32 eps`` times the warm start's
             energy under |W| (default tol 1e-9 in float64, 1e-3 in float32).
         certify: compute the inertia of the exact Hessian at the solution
             (``info["inertia"]``, ``info["is_minimum"]``; static). Newton gets it
