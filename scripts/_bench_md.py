@@ -21,9 +21,11 @@ def machine() -> str:
                     break
     except OSError:
         pass
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     return (
         f"{cpu}, {os.cpu_count()} cores, jax {jax.__version__}, "
-        f"backend {jax.default_backend()} ({jax.devices()[0].device_kind})"
+        f"backend {jax.default_backend()} ({jax.devices()[0].device_kind}); "
+        f"load average at start {load}"
     )
 
 

@@ -28,7 +28,8 @@ def solve_external(
         state0: warm-start state.
         num_nodes: number of nodes (static).
         max_iters: iteration cap (static).
-        tol: relative tolerance: stop when ``|∇J| ≤ tol · |∇J(warm start)|``.
+        tol: relative tolerance: stop when ``|∇J| ≤ max(tol, √(32 eps)) ·
+            |∇J(warm start)|``.
         solver: ``"lbfgs"`` or ``"jaxopt-lm"``.
 
     Returns:
@@ -50,7 +51,13 @@ def solve_external(
     z0 = jnp.zeros(mask.shape[0], jax.tree.leaves(p.h)[0].dtype)
     valid = jnp.arange(mask.shape[0]) < nfree
     g0 = jax.grad(f)(z0)
-    gtol = tol * jnp.sqrt(jnp.sum(g0 * g0))
+    # The banded solvers' test is floored at 32 eps relative energy; the same
+    # floor on |g|/|g₀| is its square root. Below it the gradient is rounding
+    # (measured: |g| stalls at 1.5e-6 = 3e-9 |g₀| for jaxopt-lm and 5e-7 for
+    # L-BFGS on one n = 3 problem, around a tol of 1e-9 that decided
+    # ``converged`` by luck).
+    rtol = jnp.maximum(tol, jnp.sqrt(32 * jnp.finfo(z0.dtype).eps))
+    gtol = rtol * jnp.sqrt(jnp.sum(g0 * g0))
 
     if solver == "lbfgs":
         opt = optax.lbfgs()

@@ -1,0 +1,508 @@
+"""se3jax benchmarks: throughput, scaling, accuracy against solve_bvp, metrics, memory.
+
+Usage: python scripts/benchmark.py [--cases 1,2,3,4,6] [--quick] [--out BENCHMARKS.md]
+
+Writes one ``BENCHMARKS.md`` section per case (the machine, the command and a
+table; the gradient case 5 is ``scripts/benchmark_batching.py``):
+
+1. Throughput: problems per second of ``expmap_spline`` (fit plus 100 pose
+   evaluations) and ``min_accel`` (Gauss–Newton, both schemes, and the other
+   solvers at B = 1) over batch sizes, keyframe counts and samples per
+   segment, in float64 and float32, each with its max pose error against a
+   tight reference (solve_bvp at tol 1e-10, first members of the batch).
+2. Scaling in samples (``scripts/benchmark_scaling.py``): one problem, m from
+   8 to 1024, the fitted exponent of run time against the number of nodes.
+3. Accuracy against time: se3jax at several m against the paper's approach,
+   a collocation BVP on the Euler–Lagrange equations (scipy ``solve_bvp``, at
+   several tolerances), per problem on the same problem set; a PNG plot.
+4. Klein (Newton) and a coupled ``LeftInvariant`` metric at the default m.
+6. Memory of a batch of 1024 (n = 5, default m): XLA's buffers and the
+   process's peak resident set.
+
+Compile time (``jit(...).lower(...).compile()``) is reported apart from run
+time; each run time is the median of several calls after a warm-up, and every
+ratio is computed from runs in the same process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+jax.config.update("jax_enable_x64", True)
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(HERE, "..", "tests"))
+sys.path.insert(0, HERE)
+from _bench_md import machine, median_time, write_section  # noqa: E402
+from helpers import random_keyframes  # noqa: E402
+from reference import (  # noqa: E402
+    RotationReference,
+    so3_angle,
+    translation_reference,
+)
+
+import se3jax as sj  # noqa: E402
+
+EVALS = 100  # pose evaluations per problem
+ERR_MEMBERS = 4  # batch members checked against the reference
+
+
+def keyframe_batch(B, n, dtype=np.float64, seed=0):
+    sets = [random_keyframes(seed + i, n=n) for i in range(B)]
+    kf = jax.tree.map(lambda *xs: jnp.stack(xs), *sets)
+    return jax.tree.map(lambda x: x.astype(dtype), kf), sets
+
+
+def pose_error(Ta, Tb):
+    """Max over samples of rotation angle + position distance (radians + units)."""
+    Ta, Tb = np.asarray(Ta, np.float64), np.asarray(Tb, np.float64)
+    ang = so3_angle(Ta[..., :3, :3], Tb[..., :3, :3])
+    pos = np.linalg.norm(Ta[..., :3, 3] - Tb[..., :3, 3], axis=-1)
+    return float(np.max(ang + pos))
+
+
+def sample_times(kf):
+    return jnp.linspace(kf.times[0], kf.times[-1], EVALS)
+
+
+def expmap_fn(kf):
+    return sj.expmap_spline(kf).pose(sample_times(kf)), jnp.asarray(True)
+
+
+def min_accel_fn(scheme="hermite", m=None, solver=None, metric=None, certify=False):
+    def fn(kf):
+        tr = sj.min_accel(
+            kf,
+            sj.ParkBrockett() if metric is None else metric,
+            scheme=scheme,
+            samples_per_segment=m,
+            solver=solver,
+            certify=certify,
+        )
+        return tr.pose(sample_times(kf)), tr.info["converged"]
+
+    return fn
+
+
+def measure(fn, kf, repeats):
+    """(compile s, run s, outputs) of ``jit(vmap(fn))`` on the batch ``kf``."""
+    vf = jax.vmap(fn)
+    t = time.perf_counter()
+    c = jax.jit(vf).lower(kf).compile()
+    compile_s = time.perf_counter() - t
+    out = jax.block_until_ready(c(kf))  # warm-up
+    return compile_s, median_time(lambda: c(kf), repeats), out, c
+
+
+_REFS = {}
+REF_M = 64  # hermite samples per segment of the tight reference
+
+
+def reference_poses(sets):
+    """Poses of a tight reference at each set's ``sample_times``: hermite m = 64.
+
+    Its error against the independent solve_bvp optimum is ~2e-7 (m = 32 gives
+    3e-6 and the order is 4; tests/test_minaccel_reference.py); solve_bvp itself
+    is not used as the reference because on some random sets its mesh grows
+    until the factorisation runs out of memory.
+    """
+    key = tuple(
+        (np.asarray(k.poses).tobytes(), np.asarray(k.times).tobytes()) for k in sets
+    )
+    if key not in _REFS:
+        kf = jax.tree.map(lambda *xs: jnp.stack(xs).astype(np.float64), *sets)
+        fn = jax.jit(jax.vmap(min_accel_fn("hermite", REF_M)))
+        P, ok = fn(kf)
+        assert bool(jnp.all(ok)), "reference solve did not converge"
+        _REFS[key] = np.asarray(P)
+    return _REFS[key]
+
+
+def row(label, fn, B, n, dtype, repeats, **extra):
+    kf, sets = keyframe_batch(B, n, dtype, seed=100 * n)
+    sets = sets[:ERR_MEMBERS] if B >= ERR_MEMBERS else sets
+    c_s, r_s, out, _ = measure(fn, kf, repeats if B < 1024 else max(2, repeats // 2))
+    ref = reference_poses(sets)
+    err = max(pose_error(np.asarray(out[0])[i], ref[i]) for i in range(len(sets)))
+    r = dict(
+        label=label,
+        B=B,
+        n=n,
+        dtype=np.dtype(dtype).name,
+        compile_s=c_s,
+        run_s=r_s,
+        per_s=B / r_s,
+        err=err,
+        converged=bool(np.all(np.asarray(out[1]))),
+        **extra,
+    )
+    print(
+        f"{label:28s} {r['dtype']} B={B:5d} n={n} compile {c_s:6.1f} s run "
+        f"{1e3 * r_s:9.2f} ms {r['per_s']:9.1f}/s err {err:.2e} conv {r['converged']}",
+        flush=True,
+    )
+    return r
+
+
+def case_throughput(quick, repeats):
+    Bs = (1, 8) if quick else (1, 64, 1024)
+    ns = (3,) if quick else (3, 5, 9)
+    dtypes = (np.float64,) if quick else (np.float64, np.float32)
+    rows = []
+    for dtype in dtypes:
+        for B in Bs:
+            for n in ns:
+                e = row("expmap_spline", expmap_fn, B, n, dtype, repeats)
+                g = row(
+                    "min_accel GN hermite m=4", min_accel_fn(), B, n, dtype, repeats
+                )
+                g["vs_expmap"] = g["run_s"] / e["run_s"]
+                rows += [e, g]
+    # Samples per segment and scheme, at n = 5 and a batch of 64.
+    B, n = (8, 3) if quick else (64, 5)
+    ms = {
+        "hermite": (4, 8) if quick else (4, 8, 16),
+        "fd": (16,) if quick else (16, 32, 64),
+    }
+    for dtype in dtypes:
+        for scheme, mlist in ms.items():
+            for m in mlist:
+                rows.append(
+                    row(
+                        f"min_accel GN {scheme} m={m}",
+                        min_accel_fn(scheme, m),
+                        B,
+                        n,
+                        dtype,
+                        repeats,
+                    )
+                )
+    # Solvers on one problem: banded Gauss–Newton against the dense jaxopt LM.
+    solver_rows = []
+    for dtype in dtypes:
+        for m in (4, 8) if quick else (4, 8, 16):
+            for solver in ("gauss-newton", "newton", "lbfgs", "jaxopt-lm"):
+                solver_rows.append(
+                    row(
+                        f"min_accel {solver} hermite m={m}",
+                        min_accel_fn("hermite", m, solver),
+                        1,
+                        3 if quick else 5,
+                        dtype,
+                        repeats,
+                        solver=solver,
+                        m=m,
+                    )
+                )
+    return rows, solver_rows
+
+
+def fmt_rows(rows, extra=()):
+    head = "| case | dtype | B | n | compile (s) | run (ms) | problems/s | max pose error | converged |"
+    lines = [head + "".join(f" {e} |" for e in extra), "|---" * (9 + len(extra)) + "|"]
+    for r in rows:
+        lines.append(
+            f"| {r['label']} | {r['dtype']} | {r['B']} | {r['n']} | {r['compile_s']:.1f} | "
+            f"{1e3 * r['run_s']:.2f} | {r['per_s']:.1f} | {r['err']:.1e} | {r['converged']} |"
+            + "".join(f" {r.get(e, float('nan')):.1f} |" for e in extra)
+        )
+    return lines
+
+
+def bvp_solve(k, tol):
+    """The paper's approach for one problem: a collocation BVP on the rotational
+    Euler–Lagrange equations (ω⃛ = ω × ω̈ in body coordinates, one system over
+    all segments with continuity of ω, ω̇), plus the clamped cubic spline that
+    is the exact translational optimum under Park–Brockett."""
+    P = np.asarray(k.poses)
+    rot = RotationReference(
+        P[:, :3, :3],
+        np.asarray(k.times),
+        np.asarray(k.twist_start)[:3],
+        np.asarray(k.twist_end)[:3],
+        tol=tol,
+        nodes=11,
+    )
+    tra = translation_reference(P, k.times, k.twist_start[3:], k.twist_end[3:])
+    return rot, tra
+
+
+def bvp_poses(rot, tra, ts):
+    T = np.zeros((len(ts), 4, 4))
+    T[:, :3, :3] = rot.rotation(ts)
+    T[:, :3, 3] = tra(ts)
+    T[:, 3, 3] = 1
+    return T
+
+
+def case_accuracy(quick, repeats, png):
+    n, B = 4, (4 if quick else 64)
+    kf, sets = keyframe_batch(B, n, seed=7)
+    refs = reference_poses(sets)
+    pts = []
+    for scheme, ms in (
+        ("hermite", (2, 4) if quick else (2, 4, 8, 16, 32)),
+        ("fd", (8,) if quick else (8, 16, 32, 64)),
+    ):
+        for m in ms:
+            c_s, r_s, out, _ = measure(min_accel_fn(scheme, m), kf, repeats)
+            P = np.asarray(out[0])
+            err = max(pose_error(P[i], refs[i]) for i in range(B))
+            pts.append((f"se3jax {scheme} m={m}", r_s / B, err, c_s))
+            print(pts[-1], flush=True)
+    for tol in (1e-2, 1e-3) if quick else (1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-8):
+        ts_, errs = [], []
+        for i, k in enumerate(sets[: 4 if quick else 16]):
+            t = time.perf_counter()
+            rot, tra = bvp_solve(k, tol)
+            ts_.append(time.perf_counter() - t)
+            errs.append(
+                pose_error(bvp_poses(rot, tra, np.asarray(sample_times(k))), refs[i])
+            )
+        pts.append((f"solve_bvp tol={tol:g}", float(np.median(ts_)), max(errs), 0.0))
+        print(pts[-1], flush=True)
+    if png:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for prefix, mk in (
+            ("se3jax hermite", "o-"),
+            ("se3jax fd", "s-"),
+            ("solve_bvp", "^-"),
+        ):
+            sub = [p for p in pts if p[0].startswith(prefix)]
+            ax.loglog([p[1] for p in sub], [p[2] for p in sub], mk, label=prefix)
+        ax.set_xlabel("time per problem (s)")
+        ax.set_ylabel("max pose error (rad + length)")
+        ax.set_title(f"accuracy against time, n = {n}, batch of {B} (se3jax)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(png, dpi=120)
+    return pts
+
+
+def time_to(pts, prefix, target):
+    ok = [p[1] for p in pts if p[0].startswith(prefix) and p[2] <= target]
+    return min(ok) if ok else float("nan")
+
+
+def coupled_metric():
+    """A fixed SPD W with rotation–translation coupling (condition number ~10)."""
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(6, 6))
+    Q, _ = np.linalg.qr(A)
+    return sj.LeftInvariant(Q @ np.diag([1.0, 2.0, 3.0, 4.0, 6.0, 10.0]) @ Q.T)
+
+
+def case_metrics(quick, repeats):
+    rows = []
+    n = 3 if quick else 5
+    for label, metric, solver in (
+        ("Klein, newton", sj.Klein(), "newton"),
+        ("coupled LeftInvariant, gauss-newton", coupled_metric(), "gauss-newton"),
+        ("ParkBrockett, gauss-newton", sj.ParkBrockett(), "gauss-newton"),
+    ):
+        fn = min_accel_fn(metric=metric, solver=solver)
+        fine = min_accel_fn(m=32, metric=metric, solver=solver)
+        for B in (1, 8) if quick else (1, 64):
+            kf, _ = keyframe_batch(B, n, seed=500)
+            c_s, r_s, out, _ = measure(fn, kf, repeats)
+            k = min(B, ERR_MEMBERS)
+            sub = jax.tree.map(lambda x, k=k: x[:k], kf)
+            ref = np.asarray(jax.jit(jax.vmap(fine))(sub)[0])
+            err = max(
+                pose_error(np.asarray(out[0])[i], ref[i]) for i in range(ref.shape[0])
+            )
+            rows.append(
+                dict(
+                    label=label,
+                    dtype="float64",
+                    B=B,
+                    n=n,
+                    compile_s=c_s,
+                    run_s=r_s,
+                    per_s=B / r_s,
+                    err=err,
+                    converged=bool(np.all(np.asarray(out[1]))),
+                )
+            )
+            print(rows[-1], flush=True)
+    return rows
+
+
+def peak_rss_mib():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def case_memory(quick):
+    B = 64 if quick else 1024
+    kf, _ = keyframe_batch(B, 5, seed=900)
+    rss0 = peak_rss_mib()
+    c_s, r_s, out, c = measure(min_accel_fn(certify=True), kf, 2)
+    ma = c.memory_analysis()
+    return dict(
+        B=B,
+        compile_s=c_s,
+        run_s=r_s,
+        temp=ma.temp_size_in_bytes,
+        args=ma.argument_size_in_bytes,
+        outs=ma.output_size_in_bytes,
+        rss0=rss0,
+        rss1=peak_rss_mib(),
+        converged=float(np.mean(np.asarray(out[1]))),
+    )
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="BENCHMARKS.md")
+    ap.add_argument("--cases", default="1,2,3,4,6")
+    ap.add_argument("--quick", action="store_true", help="tiny sizes: a smoke test")
+    ap.add_argument("--png", default="scripts/accuracy_vs_time.png")
+    args = ap.parse_args(argv)
+    cases = {int(c) for c in args.cases.split(",")}
+    repeats = 2 if args.quick else 5
+    cmd = f"`python scripts/benchmark.py --cases {args.cases}`"
+    head = f"Machine: {machine()}.\nCommand: {cmd}."
+    out = {}
+
+    def write(title, lines):
+        text = head + "\n\n" + "\n".join(lines) + "\n"
+        print(text, flush=True)
+        if not args.quick:
+            write_section(args.out, title, text)
+
+    if 6 in cases:  # first: the process's peak RSS is then this case's
+        r = out["memory"] = case_memory(args.quick)
+        write(
+            "Memory: a batch of 1024",
+            [
+                f"`jax.jit(jax.vmap(min_accel))` over B = {r['B']} spatial problems "
+                "(n = 5, hermite m = 4, Gauss–Newton, certify=True, float64, 100 poses "
+                "sampled per problem):",
+                "",
+                "| compile (s) | run (s) | XLA temporaries (MiB) | arguments (MiB) | "
+                "outputs (MiB) | process peak RSS before / after (MiB) | converged |",
+                "|---|---|---|---|---|---|---|",
+                f"| {r['compile_s']:.1f} | {r['run_s']:.2f} | {r['temp'] / 2**20:.1f} | "
+                f"{r['args'] / 2**20:.2f} | {r['outs'] / 2**20:.2f} | "
+                f"{r['rss0']:.0f} / {r['rss1']:.0f} | {100 * r['converged']:.1f}% |",
+            ],
+        )
+    if 1 in cases:
+        rows, solver_rows = case_throughput(args.quick, repeats)
+        out["throughput"], out["solvers"] = rows, solver_rows
+        lines = [
+            "Random spatial keyframe sets (end twists, fixed seeds), Park–Brockett, "
+            f"certify=False, {EVALS} pose evaluations per problem included. Max pose "
+            "error (rotation angle + position distance over the 100 samples) against the "
+            f"tight reference (hermite m = {REF_M}, itself ~2e-7 from the solve_bvp optimum) for the first "
+            f"{ERR_MEMBERS} members; for `expmap_spline` it is the distance of the "
+            "spline from the optimum, not an error of its own.",
+            "",
+            *fmt_rows(rows, extra=("vs_expmap",)),
+            "",
+            "`vs_expmap`: run time of min_accel over that of expmap_spline on the same "
+            "batch (goal ≤ 20).",
+            "",
+            "Solvers on one problem (B = 1, hermite):",
+            "",
+            *fmt_rows(solver_rows),
+        ]
+        for dt in sorted({r["dtype"] for r in solver_rows}):
+            for m in sorted({r["m"] for r in solver_rows}):
+                sub = {
+                    r["solver"]: r
+                    for r in solver_rows
+                    if r["m"] == m and r["dtype"] == dt
+                }
+                lines.append(
+                    f"- {dt} m = {m}: jaxopt-lm / gauss-newton time "
+                    f"{sub['jaxopt-lm']['run_s'] / sub['gauss-newton']['run_s']:.1f}×, "
+                    f"lbfgs / gauss-newton {sub['lbfgs']['run_s'] / sub['gauss-newton']['run_s']:.1f}×."
+                )
+        write("Throughput", lines)
+    if 2 in cases:
+        import benchmark_scaling
+
+        ms = (8, 16) if args.quick else (8, 16, 32, 64, 128, 256, 512, 1024)
+        srows = benchmark_scaling.run(ms=ms)
+        lines = [
+            "One spatial problem (n = 4, end twists), Park–Brockett, Gauss–Newton, "
+            "float64.",
+            "",
+            "| scheme | m | nodes | compile (s) | run (ms) | GN iterations | converged |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for s_, m, nodes, c_, r_, it, ok in srows:
+            lines.append(
+                f"| {s_} | {m} | {nodes} | {c_:.1f} | {1e3 * r_:.1f} | {it} | {ok} |"
+            )
+        lines.append("")
+        for scheme in ("hermite", "fd"):
+            sub = [r for r in srows if r[0] == scheme]
+            for lo in (sub[0][1], 64):
+                part = [r for r in sub if r[1] >= lo]
+                if len(part) < 2:
+                    continue
+                slope = np.polyfit(
+                    np.log([r[2] for r in part]), np.log([r[4] for r in part]), 1
+                )[0]
+                lines.append(f"- {scheme}, m ≥ {lo}: time ∝ nodes^{slope:.2f}.")
+        write("Scaling in samples", lines)
+    if 3 in cases:
+        pts = case_accuracy(args.quick, repeats, None if args.quick else args.png)
+        lines = [
+            "The same 64 random spatial problems (n = 4, end twists), Park–Brockett. "
+            "se3jax: one `jit(vmap(min_accel))` call over the 64, Gauss–Newton, time "
+            "per problem = batch time / 64. solve_bvp: the paper's approach, a "
+            "collocation BVP on the rotational Euler–Lagrange equation for all segments "
+            "at once (with the exact translational optimum, a cubic spline, added for "
+            "free), one problem at a time, median over 16 problems (a failed solve, mesh "
+            "exhausted, counts its time and no error). Error: max pose error against the "
+            f"tight reference (hermite m = {REF_M}), worst problem. Plot: "
+            f"`{args.png}`.",
+            "",
+            "| method | time per problem (ms) | max pose error | compile (s) |",
+            "|---|---|---|---|",
+        ]
+        for name, t, e, c_ in pts:
+            lines.append(f"| {name} | {1e3 * t:.3f} | {e:.1e} | {c_:.1f} |")
+        lines.append("")
+        for target in (1e-3, 1e-4, 1e-5):
+            a = min(
+                time_to(pts, "se3jax hermite", target),
+                time_to(pts, "se3jax fd", target),
+            )
+            b = time_to(pts, "solve_bvp", target)
+            lines.append(
+                f"- to reach {target:g}: se3jax {1e3 * a:.3f} ms, solve_bvp "
+                f"{1e3 * b:.3f} ms per problem: {b / a:.0f}× the throughput."
+            )
+        write("Accuracy against time: se3jax and solve_bvp", lines)
+    if 4 in cases:
+        rows = case_metrics(args.quick, repeats)
+        lines = [
+            "Spatial problems (n = 5, end twists), hermite m = 4, float64. Error: max "
+            "pose error against the same solver at m = 32 (first members).",
+            "",
+            *fmt_rows(rows),
+        ]
+        write("Metrics: Klein and a coupled left-invariant W", lines)
+    return out
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,86 @@
+"""Repeated calls with the same shapes never recompile (counted, not timed).
+
+A listener on JAX's backend-compile event counts XLA compilations; after one
+call per configuration, calls with new values of the same shapes and dtypes
+(poses, times, twists, metric parameters, tolerance) must add none.
+"""
+
+import contextlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import random_keyframes
+
+import se3jax as sj
+
+COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
+
+
+@contextlib.contextmanager
+def compile_counter():
+    count = [0]
+
+    def listener(event, duration, **kwargs):
+        if event == COMPILE_EVENT:
+            count[0] += 1
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        yield count
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+
+
+def other_values(seed, n, dtype):
+    kf = random_keyframes(seed, n=n, dtype=dtype)
+    # Different times too (same shape): keyframe times stretched.
+    return sj.Keyframes(
+        kf.poses, kf.times * (1 + 0.1 * seed), kf.twist_start, kf.twist_end
+    )
+
+
+CALLS = {
+    "expmap_spline": lambda kf, a: sj.expmap_spline(kf).pose(
+        jnp.linspace(kf.times[0], kf.times[-1], 7)
+    ),
+    "geodesic_path": lambda kf, a: sj.geodesic_path(kf).pose(kf.times[0] + 0.1),
+    "min_accel": lambda kf, a: (
+        sj.min_accel(kf, sj.ParkBrockett(a, 2 * a), tol=a * 1e-9)
+        .pose(kf.times[1])
+        .sum()
+    ),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(CALLS))
+def test_same_shapes_do_not_recompile(name, dtype):
+    fn = CALLS[name]
+    with compile_counter() as count:
+        jax.block_until_ready(fn(other_values(1, 4, dtype), 1.0))
+        first = count[0]
+        assert first > 0  # the counter sees compilations at all
+        for seed in (2, 3):
+            jax.block_until_ready(fn(other_values(seed, 4, dtype), 0.5 + seed))
+        assert count[0] == first, f"{name}: {count[0] - first} recompilations"
+
+
+@pytest.mark.slow
+def test_user_jit_vmap_does_not_recompile():
+    def batch(seed):
+        sets = [other_values(seed + i, 3, np.float64) for i in range(4)]
+        return jax.tree.map(lambda *xs: jnp.stack(xs), *sets)
+
+    solve = jax.jit(jax.vmap(lambda k: sj.min_accel(k, certify=False).pose(k.times[1])))
+    with compile_counter() as count:
+        jax.block_until_ready(solve(batch(10)))
+        first = count[0]
+        jax.block_until_ready(solve(batch(20)))
+        jax.block_until_ready(solve(batch(30)))
+        assert first > 0 and count[0] == first
+        # A new shape compiles, as it must (the counter is not blind).
+        sets = [other_values(40 + i, 3, np.float64) for i in range(5)]
+        jax.block_until_ready(solve(jax.tree.map(lambda *xs: jnp.stack(xs), *sets)))
+        assert count[0] > first
