@@ -27,6 +27,7 @@ ratio is computed from runs in the same process.
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import resource
 import sys
@@ -55,6 +56,7 @@ EVALS = 100  # pose evaluations per problem
 ERR_MEMBERS = 4  # batch members checked against the reference
 
 
+@functools.cache
 def keyframe_batch(B, n, dtype=np.float64, seed=0):
     sets = [random_keyframes(seed + i, n=n) for i in range(B)]
     kf = jax.tree.map(lambda *xs: jnp.stack(xs), *sets)
@@ -74,7 +76,8 @@ def sample_times(kf):
 
 
 def expmap_fn(kf):
-    return sj.expmap_spline(kf).pose(sample_times(kf)), jnp.asarray(True)
+    # chart="local": random sets rotate beyond π from their first keyframe.
+    return sj.expmap_spline(kf, chart="local").pose(sample_times(kf)), jnp.asarray(True)
 
 
 def min_accel_fn(scheme="hermite", m=None, solver=None, metric=None, certify=False):
@@ -103,6 +106,8 @@ def measure(fn, kf, repeats):
 
 
 _REFS = {}
+_REF_FN = jax.jit(lambda k: min_accel_fn("hermite", REF_M)(k))
+SOLVERS = ("gauss-newton", "newton", "lbfgs", "jaxopt-lm")
 REF_M = 64  # hermite samples per segment of the tight reference
 
 
@@ -114,16 +119,15 @@ def reference_poses(sets):
     is not used as the reference because on some random sets its mesh grows
     until the factorisation runs out of memory.
     """
-    key = tuple(
-        (np.asarray(k.poses).tobytes(), np.asarray(k.times).tobytes()) for k in sets
-    )
-    if key not in _REFS:
-        kf = jax.tree.map(lambda *xs: jnp.stack(xs).astype(np.float64), *sets)
-        fn = jax.jit(jax.vmap(min_accel_fn("hermite", REF_M)))
-        P, ok = fn(kf)
-        assert bool(jnp.all(ok)), "reference solve did not converge"
-        _REFS[key] = np.asarray(P)
-    return _REFS[key]
+    out = []
+    for k in sets:
+        key = (np.asarray(k.poses).tobytes(), np.asarray(k.times).tobytes())
+        if key not in _REFS:
+            P, ok = _REF_FN(jax.tree.map(lambda x: jnp.asarray(x, np.float64), k))
+            assert bool(ok), "reference solve did not converge"
+            _REFS[key] = np.asarray(P)
+        out.append(_REFS[key])
+    return np.stack(out)
 
 
 def row(label, fn, B, n, dtype, repeats, **extra):
@@ -153,55 +157,55 @@ def row(label, fn, B, n, dtype, repeats, **extra):
 
 
 def case_throughput(quick, repeats):
+    """Rows of the throughput tables.
+
+    The full grid of the issue (3 batch sizes × 3 keyframe counts × 3 m × 2
+    schemes × 4 solvers × 2 dtypes) is ~400 compilations of 10–30 s each on
+    two cores; the grid here varies one factor at a time around n = 5.
+    """
     Bs = (1, 8) if quick else (1, 64, 1024)
     ns = (3,) if quick else (3, 5, 9)
-    dtypes = (np.float64,) if quick else (np.float64, np.float32)
     rows = []
-    for dtype in dtypes:
-        for B in Bs:
-            for n in ns:
-                e = row("expmap_spline", expmap_fn, B, n, dtype, repeats)
-                g = row(
-                    "min_accel GN hermite m=4", min_accel_fn(), B, n, dtype, repeats
-                )
-                g["vs_expmap"] = g["run_s"] / e["run_s"]
-                rows += [e, g]
-    # Samples per segment and scheme, at n = 5 and a batch of 64.
+    for B in Bs:
+        for n in ns:
+            e = row("expmap_spline", expmap_fn, B, n, np.float64, repeats)
+            g = row(
+                "min_accel GN hermite m=4", min_accel_fn(), B, n, np.float64, repeats
+            )
+            g["vs_expmap"] = g["run_s"] / e["run_s"]
+            rows += [e, g]
     B, n = (8, 3) if quick else (64, 5)
-    ms = {
-        "hermite": (4, 8) if quick else (4, 8, 16),
-        "fd": (16,) if quick else (16, 32, 64),
-    }
-    for dtype in dtypes:
-        for scheme, mlist in ms.items():
-            for m in mlist:
-                rows.append(
-                    row(
-                        f"min_accel GN {scheme} m={m}",
-                        min_accel_fn(scheme, m),
-                        B,
-                        n,
-                        dtype,
-                        repeats,
-                    )
-                )
+    e = row("expmap_spline", expmap_fn, B, n, np.float32, repeats)
+    g = row("min_accel GN hermite m=4", min_accel_fn(), B, n, np.float32, repeats)
+    g["vs_expmap"] = g["run_s"] / e["run_s"]
+    rows += [e, g]
+    # Samples per segment and scheme, at n = 5 and a batch of 64.
+    ms = {"hermite": (8,) if quick else (8, 16), "fd": (16,) if quick else (16, 32, 64)}
+    for scheme, mlist in ms.items():
+        for m in mlist:
+            label = f"min_accel GN {scheme} m={m}"
+            rows.append(row(label, min_accel_fn(scheme, m), B, n, np.float64, repeats))
     # Solvers on one problem: banded Gauss–Newton against the dense jaxopt LM.
     solver_rows = []
-    for dtype in dtypes:
-        for m in (4, 8) if quick else (4, 8, 16):
-            for solver in ("gauss-newton", "newton", "lbfgs", "jaxopt-lm"):
-                solver_rows.append(
-                    row(
-                        f"min_accel {solver} hermite m={m}",
-                        min_accel_fn("hermite", m, solver),
-                        1,
-                        3 if quick else 5,
-                        dtype,
-                        repeats,
-                        solver=solver,
-                        m=m,
-                    )
-                )
+    configs = [
+        (np.float64, m, s) for m in ((4,) if quick else (4, 16)) for s in SOLVERS
+    ]
+    configs += [
+        (np.float32, 4 if quick else 16, s) for s in ("gauss-newton", "jaxopt-lm")
+    ]
+    for dtype, m, solver in configs:
+        solver_rows.append(
+            row(
+                f"min_accel {solver} hermite m={m}",
+                min_accel_fn("hermite", m, solver),
+                1,
+                3 if quick else 5,
+                dtype,
+                repeats,
+                solver=solver,
+                m=m,
+            )
+        )
     return rows, solver_rows
 
 
@@ -428,10 +432,13 @@ def main(argv=None):
                     for r in solver_rows
                     if r["m"] == m and r["dtype"] == dt
                 }
+                if not {"gauss-newton", "jaxopt-lm"} <= set(sub):
+                    continue
+                lbfgs = sub.get("lbfgs", {}).get("run_s", float("nan"))
                 lines.append(
                     f"- {dt} m = {m}: jaxopt-lm / gauss-newton time "
                     f"{sub['jaxopt-lm']['run_s'] / sub['gauss-newton']['run_s']:.1f}×, "
-                    f"lbfgs / gauss-newton {sub['lbfgs']['run_s'] / sub['gauss-newton']['run_s']:.1f}×."
+                    f"lbfgs / gauss-newton {lbfgs / sub['gauss-newton']['run_s']:.1f}×."
                 )
         write("Throughput", lines)
     if 2 in cases:
@@ -489,7 +496,7 @@ def main(argv=None):
             b = time_to(pts, "solve_bvp", target)
             lines.append(
                 f"- to reach {target:g}: se3jax {1e3 * a:.3f} ms, solve_bvp "
-                f"{1e3 * b:.3f} ms per problem: {b / a:.0f}× the throughput."
+                f"{1e3 * b:.3f} ms per problem: {b / a:.2g}× the throughput."
             )
         write("Accuracy against time: se3jax and solve_bvp", lines)
     if 4 in cases:
