@@ -67,7 +67,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     rows = run()
     lines = [
-        "## min_accel: cost against samples per segment",
+        "## Scaling in samples",
         "",
         f"Machine: {machine()}.",
         "Command: `python scripts/benchmark_scaling.py`. One spatial problem (n = 4, end "
@@ -92,7 +92,7 @@ def main(argv=None):
         )
     text = "\n".join(lines[2:]) + "\n"
     print(text)
-    write_section(args.out, "min_accel: cost against samples per segment", text)
+    write_section(args.out, "Scaling in samples", text)
 
 
 if __name__ == "__main__":
