@@ -190,9 +190,9 @@ def case_throughput(quick, repeats):
     configs = [
         (np.float64, m, s) for m in ((4,) if quick else (4, 16)) for s in SOLVERS
     ]
-    configs += [
-        (np.float32, 4 if quick else 16, s) for s in ("gauss-newton", "jaxopt-lm")
-    ]
+    # float32: Gauss–Newton only; jaxopt-lm crashes in float32 with x64 enabled
+    # (its dense Jacobian's jvp gets a float64 tangent), a bug still open.
+    configs += [(np.float32, 4 if quick else 16, "gauss-newton")]
     for dtype, m, solver in configs:
         solver_rows.append(
             row(
