@@ -22,3 +22,14 @@ def test_learning_through_min_accel_converges():
     assert res["initial_loss"] > 0.1  # a poor start (0.5 rad off)
     assert res["final_loss"] < 1e-8 * res["initial_loss"]
     assert res["keyframe_error"] < 1e-4
+
+
+@pytest.mark.slow
+def test_hotpath_benchmark_writes_its_section(tmp_path):
+    out = tmp_path / "B.md"
+    load("benchmark_hotpath").main(["--quick", "--out", str(out)])
+    text = out.read_text()
+    assert "## Gauss–Newton hot path" in text and "Machine:" in text
+    rows = [r for r in text.splitlines() if r.startswith("| 1 | 4 |")]
+    assert len(rows) == 1 and rows[0].endswith("| 100% |")
+    assert "| linearisation |" in text
