@@ -112,7 +112,8 @@ def main(argv=None):
 
     def lin(k, s):
         p, _, nn = problem(k, m)
-        return S._gn_linearize(p, s, nn)[0]
+        E, D, Ls, g = S._gn_linearize(p, s, nn)
+        return E, D, Ls, g  # all of it, or XLA drops the Jacobian
 
     def res(k, s):
         p = problem(k, m)[0]
