@@ -135,7 +135,10 @@ def test_figure1_script(tmp_path):
         [sys.executable, str(ROOT / "scripts" / "figure1.py"), "-o", str(out_png)],
         capture_output=True,
         text=True,
-        timeout=300,
+        # A hang guard, not a clock test: the script compiles several min_accel
+        # configurations (~40 s each on 2 idle cores, more with a test file
+        # beside it); 300 s was exceeded in CI once compile times grew.
+        timeout=1800,
         check=False,
     )
     assert proc.returncode == 0, proc.stderr
