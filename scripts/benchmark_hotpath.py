@@ -28,7 +28,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "..", "tests"))
 sys.path.insert(0, HERE)
 from _bench_md import machine, median_time, write_section  # noqa: E402
-from helpers import random_keyframes  # noqa: E402
+from benchmark import expmap_fn, keyframe_batch  # noqa: E402
 
 import se3jax as sj  # noqa: E402
 from se3jax import _minaccel as MA  # noqa: E402
@@ -38,8 +38,7 @@ EVALS = 100
 
 
 def batch(B, n):
-    sets = [random_keyframes(7 + i, n=n) for i in range(B)]
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *sets)
+    return keyframe_batch(B, n)[0]
 
 
 def measure(fn, args, repeats):
@@ -58,11 +57,6 @@ def min_accel_fn(m):
         return tr.pose(ts), tr.info["converged"], tr.info["iterations"]
 
     return fn
-
-
-def expmap_fn(kf):
-    tr = sj.expmap_spline(kf, chart="local")
-    return tr.pose(jnp.linspace(kf.times[0], kf.times[-1], EVALS))
 
 
 def problem(kf, m):
