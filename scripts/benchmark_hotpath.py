@@ -7,7 +7,7 @@ at B = 1 and 64 and hermite m = 4 (the default) and 16: compile time, run time
 per problem, XLA temporaries of ``jit(vmap(min_accel))``, and the same for
 ``expmap_spline`` (local chart, fit plus 100 pose evaluations), with their
 ratio (issue 6 asks for ≤ 20x). Then, for one batch, the cost of one
-Gauss–Newton linearisation against one residual
+Gauss–Newton linearisation (structured element Jacobian) against one residual
 evaluation. Everything in one process, so the ratios compare like with like.
 """
 
@@ -140,7 +140,7 @@ def main(argv=None):
         "|---|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
-        f"One Gauss–Newton linearisation (element Jacobians and assembly "
+        f"One Gauss–Newton linearisation (structured element Jacobian, assembly "
         f"of the banded normal equations) against one residual evaluation, "
         f"B = {B}, m = {m}, per problem; each includes the shared set-up "
         "(warm start, problem data), shown on its own in the first row:",

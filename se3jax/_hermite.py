@@ -20,24 +20,22 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
 from se3jax._expmap import hermite_coeffs
 from se3jax._metrics import Metric
+from se3jax._phi import dexp_inv_apply, rotate, so3_exp_apply, twist_and_rate
 from se3jax._ragged import num_valid
-from se3jax._se3 import dexp_inv, exp, inverse, log
-from se3jax._so3 import so3_exp
-from se3jax._trajectory import Trajectory, _twist_and_rate
+from se3jax._se3 import exp, inverse, log
+from se3jax._so3 import skew
+from se3jax._trajectory import Trajectory
 
 __all__ = ["HermiteScheme"]
 
 QUAD_POINTS = 4
-
-
-def _mv(M, x):
-    return jnp.einsum("...ij,...j->...i", M, x)
 
 
 class HermiteData(NamedTuple):
@@ -87,25 +85,39 @@ class HermiteScheme:
     retract_local = retract
 
     # -- one element ---------------------------------------------------------
-    def _accel(self, local, h, metric: Metric):
-        """Covariant acceleration and pose rotation at the quadrature points."""
-        g, V = local
-        g0, g1 = g[0], g[1]
-        delta = log(inverse(g0) @ g1)
-        m1 = _mv(dexp_inv(delta), V[1])
-        c = hermite_coeffs(jnp.zeros_like(delta), delta, V[0], m1, h)
+    def _polys(self, delta, V0, m1, h):
+        """ξ, ξ̇, ξ̈ of the element's cubic at the quadrature points, ``(q, k)`` each.
+
+        Linear in ``(delta, V0, m1)``; works for any trailing size k.
+        """
+        c = hermite_coeffs(jnp.zeros_like(delta), delta, V0, m1, h)
         s = (h * jnp.asarray(self.x, h.dtype))[:, None]
         xi = c[0] + s * (c[1] + s * (c[2] + s * c[3]))
         dxi = c[1] + s * (2 * c[2] + 3 * s * c[3])
         ddxi = 2 * c[2] + 6 * s * c[3]
-        Vq, Vdq = _twist_and_rate(xi, dxi, ddxi)
-        A = metric.covariant_accel(Vq, Vdq)
-        R = g0[:3, :3] @ so3_exp(xi[:, :3])
-        return A, R
+        return xi, dxi, ddxi
+
+    def _accel(self, delta, V0, V1, h, metric: Metric):
+        """Covariant acceleration and exp-map coordinates at the quadrature points.
+
+        ``delta = log(g_k⁻¹g_{k+1})``; all Φ actions matrix-free (``_phi``).
+        """
+        xi, dxi, ddxi = self._polys(delta, V0, dexp_inv_apply(delta, V1), h)
+        Vq, Vdq = twist_and_rate(xi, dxi, ddxi)
+        return metric.covariant_accel(Vq, Vdq), xi
+
+    def _residual(self, A, rot, d: HermiteData, U):
+        # √(w h) · blockdiag(R, R) Uᵀ A, R the world rotation at each point.
+        r = jnp.einsum("ji,qj->qi", U, A)  # Uᵀ A
+        r = jnp.concatenate([rot(r[:, :3]), rot(r[:, 3:])], -1)
+        w = jnp.sqrt(d.h * jnp.asarray(self.w, d.h.dtype))[:, None]
+        r = (w * r).reshape(-1)
+        return r if d.on is None else d.on * r
 
     def element_energy(self, local, d: HermiteData, metric: Metric) -> Float[Array, ""]:
+        g, V = local
         h = d.h
-        A, _ = self._accel(local, h, metric)
+        A, _ = self._accel(log(inverse(g[0]) @ g[1]), V[0], V[1], h, metric)
         w = h * jnp.asarray(self.w, h.dtype)
         e = jnp.sum(w * metric.inner(A, A))
         return e if d.on is None else d.on * e
@@ -113,13 +125,85 @@ class HermiteScheme:
     def element_residual(
         self, local, d: HermiteData, metric: Metric, U
     ) -> Float[Array, " m"]:
+        g, V = local
+        A, xi = self._accel(log(inverse(g[0]) @ g[1]), V[0], V[1], d.h, metric)
+        R0 = g[0, :3, :3]
+        return self._residual(
+            A, lambda y: rotate(R0, so3_exp_apply(xi[:, :3], y)), d, U
+        )
+
+    def residual_jacobian(self, local, d: HermiteData, metric: Metric, U):
+        """Residual and its Jacobian in the node increments x, at x = 0.
+
+        What Gauss–Newton needs, by the chain rule through the element's
+        structure rather than forward mode through everything (24 tangents at
+        every point): x → y = (Δ, V₀, m₁) is an 18 x 24 map per element, from
+        closed forms (``log(exp(−δ₀) T exp(δ₁)) ≈ Δ + Φ(Δ)⁻¹δ₁ − Φ(−Δ)⁻¹δ₀``);
+        y → (ξ, ξ̇, ξ̈) at each point is the Hermite basis (scalars); and the
+        point residual is differentiated in ξ, ξ̇ and ξ̈ separately, so that
+        JAX prunes what each does not touch (ξ̈ enters linearly, ξ̇ without the
+        second derivatives of Φ's coefficients). The rotation ``R₀ exp(δ̂₀)``
+        of the residual adds ``−R₀ ẑ`` in the δ₀ rotation columns.
+
+        Args:
+            local: ``((2, 4, 4), (2, 6))`` poses and twists of nodes k, k+1.
+            d: the element's data (step length, ragged flag).
+            metric: the metric W.
+            U: ``(6, 6)`` with ``W = U Uᵀ``.
+
+        Returns:
+            ``(J, r)``: ``(6q, 24)`` and ``(6q,)``, q quadrature points, columns
+            ordered ``(δ_k, dV_k, δ_{k+1}, dV_{k+1})``; r equals
+            :meth:`element_residual`.
+        """
+        g, V = local
         h = d.h
-        A, R = self._accel(local, h, metric)
-        r = jnp.einsum("ji,qj->qi", U, A)  # Uᵀ A
-        r = jnp.concatenate([_mv(R, r[:, :3]), _mv(R, r[:, 3:])], -1)
-        w = jnp.sqrt(h * jnp.asarray(self.w, h.dtype))[:, None]
-        r = (w * r).reshape(-1)
-        return r if d.on is None else d.on * r
+        delta = log(inverse(g[0]) @ g[1])
+        R0 = g[0, :3, :3]
+
+        def ymap(x):
+            x = x.reshape(2, 12)
+            dl = delta + dexp_inv_apply(delta, x[1, :6])
+            dl = dl - dexp_inv_apply(-delta, x[0, :6])
+            y = jnp.concatenate(
+                [dl, V[0] + x[0, 6:], dexp_inv_apply(dl, V[1] + x[1, 6:])]
+            )
+            return y, y
+
+        M, y = jax.jacfwd(ymap, has_aux=True)(jnp.zeros(24, h.dtype))  # (18, 24)
+        xi, dxi, ddxi = self._polys(y[:6], y[6:12], y[12:], h)
+        # basis[k, q, j]: d(order-k derivative at point q) / d(block j of y).
+        one = jnp.ones((1,), h.dtype)
+        basis = jax.jacfwd(
+            lambda c: jnp.stack(self._polys(c[0:1], c[1:2], c[2:3], h))[..., 0]
+        )(jnp.concatenate([one, one, one]))
+
+        def point(a, b, c):
+            A = metric.covariant_accel(*twist_and_rate(a, b, c))
+            u = U.T @ A
+            z = jnp.stack([so3_exp_apply(a[:3], u[:3]), so3_exp_apply(a[:3], u[3:])])
+            return jnp.concatenate([rotate(R0, z[0]), rotate(R0, z[1])]), z
+
+        def point_jac(a, b, c):
+            r, z = point(a, b, c)
+            Ja = jax.jacfwd(lambda t: point(t, b, c)[0])(a)
+            Jb = jax.jacfwd(lambda t: point(a, t, c)[0])(b)
+            Jc = jax.jacfwd(lambda t: point(a, b, t)[0])(c)
+            return r, z, jnp.stack([Ja, Jb, Jc])  # (3, 6, 6)
+
+        r, z, Jp = jax.vmap(point_jac)(xi, dxi, ddxi)  # (q, 6), (q, 2, 3), (q, 3, 6, 6)
+        # (Broadcast products, not einsum: tiny batched dots are slow on CPU.)
+        bq = jnp.transpose(basis, (1, 0, 2))[:, :, None, :, None]  # (q, k, 1, j, 1)
+        Jy = jnp.sum(bq * Jp[:, :, :, None, :], 1).reshape(-1, 6, 18)
+        J = jnp.sum(Jy[..., None] * M, -2)
+        # ∂/∂w₀ of R₀(z + w₀ × z) is −R₀ ẑ, for each half of the residual.
+        rz = -jnp.sum(R0[:, :, None] * skew(z)[..., None, :, :], -2).reshape(-1, 6, 3)
+        J = J.at[:, :, :3].add(rz)
+        w = jnp.sqrt(h * jnp.asarray(self.w, h.dtype))[:, None, None]
+        J, r = (w * J).reshape(-1, 24), (w[..., 0] * r).reshape(-1)
+        if d.on is not None:
+            J, r = d.on * J, d.on * r
+        return J, r
 
     # -- problem set-up --------------------------------------------------------
     @staticmethod
@@ -180,7 +264,7 @@ class HermiteScheme:
         delta = log(inverse(g[:-1]) @ g[1:])
         h = jnp.diff(node_times)
         coeffs = hermite_coeffs(
-            jnp.zeros_like(delta), delta, V[:-1], _mv(dexp_inv(delta), V[1:]), h
+            jnp.zeros_like(delta), delta, V[:-1], dexp_inv_apply(delta, V[1:]), h
         )
         pieces = None
         if kf is not None and kf.valid is not None:

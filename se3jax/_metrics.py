@@ -69,7 +69,11 @@ class Metric(eqx.Module):
         V, Vdot = jnp.asarray(V), jnp.asarray(Vdot)
         W = self.matrix().astype(V.dtype)
         WV = jnp.einsum("ij,...j->...i", W, V)
-        return Vdot - jnp.linalg.solve(W, _ad_transpose(V, WV)[..., None])[..., 0]
+        X = _ad_transpose(V, WV)
+        # One factorisation of W for all points (solve() with X[..., None]
+        # would broadcast W and factorise it once per point).
+        Y = jnp.linalg.solve(W, X.reshape(-1, 6).T).T.reshape(X.shape)
+        return Vdot - Y
 
 
 def _ad_transpose(V: Array, X: Array) -> Array:

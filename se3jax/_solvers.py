@@ -111,13 +111,22 @@ def _gn_linearize(p: Problem, state, num_nodes: int):
     E = _edata_len(p)
     dtype = _dtype(p)
 
-    def res(x, loc, h):
-        r = p.scheme.element_residual(p.scheme.retract_local(loc, x), h, p.metric, p.U)
-        return r, r
+    if getattr(p.scheme, "residual_jacobian", None) is not None:
+        # The scheme's structured Jacobian (same J and r as jacfwd below,
+        # several times cheaper).
+        J, r = jax.vmap(
+            lambda loc, h: p.scheme.residual_jacobian(loc, h, p.metric, p.U)
+        )(local, p.h)
+    else:
 
-    J, r = jax.vmap(jax.jacfwd(res, has_aux=True))(
-        _zeros_local(p, E, dtype), local, p.h
-    )
+        def res(x, loc, h):
+            r = p.scheme.element_residual(
+                p.scheme.retract_local(loc, x), h, p.metric, p.U
+            )
+            return r, r
+
+        z = _zeros_local(p, E, dtype)
+        J, r = jax.vmap(jax.jacfwd(res, has_aux=True))(z, local, p.h)
     J = J.reshape(E, r.shape[1], -1)
     H = jnp.einsum("emi,emj->eij", J, J)
     gl = jnp.einsum("emi,em->ei", J, r)

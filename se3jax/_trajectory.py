@@ -16,13 +16,13 @@ autodiff through the closed-form Φ.
 from __future__ import annotations
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
 from se3jax._metrics import Metric
-from se3jax._se3 import dexp, exp
+from se3jax._phi import dexp_apply, twist_and_rate
+from se3jax._se3 import exp
 
 __all__ = ["Trajectory"]
 
@@ -84,17 +84,17 @@ class Trajectory(eqx.Module):
     def twist(self, t: ArrayLike) -> Float[Array, "*t 6"]:
         """Body twist ``γ(t)⁻¹ γ̇(t)``, ``(ω, v)``, shape ``(*t.shape, 6)``."""
         _, xi, dxi, _ = self._coords(t)
-        return jnp.einsum("...ij,...j->...i", dexp(xi), dxi)
+        return dexp_apply(xi, dxi)
 
     def twist_rate(self, t: ArrayLike) -> Float[Array, "*t 6"]:
         """Time derivative of the body twist, shape ``(*t.shape, 6)``."""
         _, xi, dxi, ddxi = self._coords(t)
-        return _twist_and_rate(xi, dxi, ddxi)[1]
+        return twist_and_rate(xi, dxi, ddxi)[1]
 
     def twist_and_rate(self, t: ArrayLike):
         """``(twist(t), twist_rate(t))`` sharing one evaluation of Φ."""
         _, xi, dxi, ddxi = self._coords(t)
-        return _twist_and_rate(xi, dxi, ddxi)
+        return twist_and_rate(xi, dxi, ddxi)
 
     def energy(self, metric: Metric, points_per_piece: int = 16) -> Float[Array, ""]:
         """``∫ ⟨A, A⟩_W dt`` over ``[knots[0], knots[-1]]``, A the covariant acceleration.
@@ -134,12 +134,3 @@ class Trajectory(eqx.Module):
     def t1(self) -> Float[Array, ""]:
         """End time."""
         return self.knots[self._last_piece() + 1]
-
-
-def _twist_and_rate(xi, dxi, ddxi):
-    Phi, dPhi = jax.jvp(dexp, (xi,), (dxi,))
-    V = jnp.einsum("...ij,...j->...i", Phi, dxi)
-    Vd = jnp.einsum("...ij,...j->...i", Phi, ddxi) + jnp.einsum(
-        "...ij,...j->...i", dPhi, dxi
-    )
-    return V, Vd

@@ -52,14 +52,14 @@ def random_keyframes(
 
 def piece_limits(traj, k, side):
     """(pose, twist, twist_rate) of piece k exactly at its left (side=0) or right end."""
-    from se3jax._trajectory import _twist_and_rate
+    from se3jax._phi import twist_and_rate
 
     c = traj.coeffs[k]
     s = 0.0 if side == 0 else float(traj.knots[k + 1] - traj.knots[k])
     xi = c[0] + s * c[1] + s**2 * c[2] + s**3 * c[3]
     dxi = c[1] + 2 * s * c[2] + 3 * s**2 * c[3]
     ddxi = 2 * c[2] + 6 * s * c[3]
-    V, Vd = _twist_and_rate(xi, dxi, ddxi)
+    V, Vd = twist_and_rate(xi, dxi, ddxi)
     return np.asarray(traj.bases[k] @ sj.lie.exp(xi)), np.asarray(V), np.asarray(Vd)
 
 

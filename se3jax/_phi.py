@@ -1,0 +1,117 @@
+"""Matrix-free actions of Φ = dexp, Φ⁻¹ and the SO(3) exponential on vectors.
+
+The solvers' hot path evaluates ``Φ(ξ) η`` at every quadrature point and
+differentiates it (forward mode, 24 tangents per element for Gauss–Newton).
+Forming the 6x6 Φ (as :func:`se3jax.dexp` does) costs a dozen batched 3x3
+matrix products per point, which XLA on CPU runs as many tiny dot kernels;
+written with cross products the same action is ~150 element-wise flops that
+fuse into one loop. The results equal ``dexp(ξ) @ η`` and
+``dexp_inv(ξ) @ η`` to rounding (tested), with the same Taylor branches, so
+they are as grad-safe as the matrix forms.
+
+Conventions as in :mod:`se3jax._se3`: twists ``(ω, v)``, Φ the right
+Jacobian ``[[J_r, 0], [Q_r, J_r]]``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from se3jax import _taylor as tl
+
+__all__ = ["cross", "dexp_apply", "dexp_inv_apply", "rotate", "so3_exp_apply"]
+
+_V3 = Float[Array, "*b 3"]
+_V6 = Float[Array, "*b 6"]
+
+
+def cross(a: _V3, b: _V3) -> _V3:
+    """``a × b`` over the last axis, element-wise (no gather, fuses)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return jnp.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
+
+
+def rotate(R: Float[Array, "*b 3 3"], x: _V3) -> _V3:
+    """``R x`` as a broadcast multiply-sum (a 3x3 dot per point is slow on CPU)."""
+    return jnp.sum(R * x[..., None, :], -1)
+
+
+def so3_exp_apply(w: _V3, x: _V3) -> _V3:
+    """``exp(ŵ) x`` by Rodrigues, without forming the matrix."""
+    t2 = jnp.sum(w * w, -1)[..., None]
+    wx = cross(w, x)
+    return x + tl.sinc(t2) * wx + tl.one_minus_cos_over_sq(t2) * cross(w, wx)
+
+
+def _q_apply(w, v, a, c, d, e):
+    # Q_r(ξ) a for Q_r of se3jax._se3._jacobian_parts, term by term:
+    # V̂a, ŴV̂a, V̂Ŵa, ŴV̂Ŵa, Ŵ²V̂a, V̂Ŵ²a, ŴV̂Ŵ²a, Ŵ²V̂Ŵa.
+    va = cross(v, a)
+    wa = cross(w, a)
+    wva = cross(w, va)
+    vwa = cross(v, wa)
+    wvwa = cross(w, vwa)
+    wwva = cross(w, wva)
+    wwa = cross(w, wa)
+    vwwa = cross(v, wwa)
+    wvwwa = cross(w, vwwa)
+    wwvwa = cross(w, wvwa)
+    return (
+        -0.5 * va
+        + c * (wva + vwa - wvwa)
+        - d * (wwva + vwwa - 3 * wvwa)
+        + e * (wvwwa + wwvwa)
+    )
+
+
+def _coefs(w):
+    t2 = jnp.sum(w * w, -1)[..., None]
+    return t2, tl.one_minus_cos_over_sq(t2), tl.sin_residual_over_cube(t2)
+
+
+def dexp_apply(xi: _V6, eta: _V6) -> _V6:
+    """``Φ(ξ) η`` (equals ``se3jax.dexp(xi) @ eta``); broadcasts over leading axes."""
+    w, v = xi[..., :3], xi[..., 3:]
+    a, u = eta[..., :3], eta[..., 3:]
+    t2, b, c = _coefs(w)
+    d, e = tl.coef_d(t2), tl.coef_e(t2)
+
+    def jr(x):
+        wx = cross(w, x)
+        return x - b * wx + c * cross(w, wx)
+
+    return jnp.concatenate([jr(a), _q_apply(w, v, a, c, d, e) + jr(u)], -1)
+
+
+def dexp_inv_apply(xi: _V6, eta: _V6) -> _V6:
+    """``Φ(ξ)⁻¹ η`` (equals ``se3jax.dexp_inv(xi) @ eta``): ``Φ⁻¹ = [[J⁻¹, 0], [−J⁻¹QJ⁻¹, J⁻¹]]``."""
+    w, v = xi[..., :3], xi[..., 3:]
+    a, u = eta[..., :3], eta[..., 3:]
+    t2, _, c = _coefs(w)
+    d, e, k = tl.coef_d(t2), tl.coef_e(t2), tl.coef_k(t2)
+
+    def jinv(x):
+        wx = cross(w, x)
+        return x + 0.5 * wx + k * cross(w, wx)
+
+    ja = jinv(a)
+    return jnp.concatenate([ja, jinv(u - _q_apply(w, v, ja, c, d, e))], -1)
+
+
+def twist_and_rate(
+    xi: _V6, dxi: _V6, ddxi: _V6
+) -> tuple[Float[Array, "*b 6"], Float[Array, "*b 6"]]:
+    """Body twist ``V = Φ(ξ)ξ̇`` and its rate ``V̇ = Φ(ξ)ξ̈ + DΦ(ξ)[ξ̇]ξ̇``.
+
+    Args:
+        xi, dxi, ddxi: exp-map coordinates and their first two time derivatives,
+            ``(..., 6)`` each.
+
+    Returns:
+        ``(V, V̇)``, ``(..., 6)`` each.
+    """
+    V, dV = jax.jvp(lambda z: dexp_apply(z, dxi), (xi,), (dxi,))
+    return V, dexp_apply(xi, ddxi) + dV

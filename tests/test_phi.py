@@ -1,0 +1,118 @@
+"""Matrix-free Φ actions (``se3jax._phi``) and the Gauss–Newton linear residual.
+
+The fast path must agree with the matrix forms of ``se3jax.lie`` everywhere,
+including the Taylor branches near 0 and the region near π, and its derivatives
+must stay finite at the singular points.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import tol
+from hypothesis import given
+from strategies import twists
+
+import se3jax as sj
+from se3jax import _phi as P
+from se3jax import lie as L
+
+jax.config.update("jax_enable_x64", True)
+
+
+def _pair(theta, seed, dtype=np.float64):
+    rng = np.random.default_rng(seed)
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    xi = np.concatenate([theta * axis, rng.normal(size=3)])
+    return jnp.asarray(xi, dtype), jnp.asarray(rng.normal(size=6), dtype)
+
+
+@given(twists(max_angle=3.1), twists(max_angle=3.1))
+def test_actions_match_matrices(xi, eta):
+    xi, eta = jnp.asarray(xi), jnp.asarray(eta)
+    np.testing.assert_allclose(P.dexp_apply(xi, eta), L.dexp(xi) @ eta, atol=1e-12)
+    np.testing.assert_allclose(
+        P.dexp_inv_apply(xi, eta), L.dexp_inv(xi) @ eta, atol=1e-11
+    )
+    np.testing.assert_allclose(
+        P.so3_exp_apply(xi[:3], eta[:3]), L.so3_exp(xi[:3]) @ eta[:3], atol=1e-12
+    )
+    np.testing.assert_allclose(P.cross(xi[:3], eta[:3]), np.cross(xi[:3], eta[:3]))
+
+
+@pytest.mark.parametrize("theta", [0.0, 1e-7, 0.2, 0.9, 1.1, 2.5, np.pi - 1e-6, np.pi])
+def test_actions_match_matrices_by_dtype(theta, dtype):
+    # θ on both sides of each dtype's Taylor threshold (0.3 f64, 1.0 f32).
+    xi, eta = _pair(theta, seed=3, dtype=dtype)
+    scale = 1 + float(jnp.abs(xi).max()) ** 3
+    t = tol(dtype, 1e-13, 2e-5) * scale
+    np.testing.assert_allclose(P.dexp_apply(xi, eta), L.dexp(xi) @ eta, atol=t)
+    np.testing.assert_allclose(
+        P.dexp_inv_apply(xi, eta), L.dexp_inv(xi) @ eta, atol=50 * t
+    )
+    assert P.dexp_apply(xi, eta).dtype == dtype
+
+
+def test_broadcasting():
+    xi, eta = _pair(1.3, seed=1)
+    xs = jnp.stack([xi, 0.5 * xi, 0 * xi])
+    out = P.dexp_apply(xs[:, None], eta)  # (3, 1, 6) with (6,)
+    assert out.shape == (3, 1, 6)
+    for i in range(3):
+        np.testing.assert_allclose(out[i, 0], L.dexp(xs[i]) @ eta, atol=1e-13)
+
+
+@pytest.mark.parametrize("theta", [0.0, 1e-8, np.pi - 1e-6, np.pi])
+def test_derivatives_finite_at_singular_points(theta, dtype):
+    xi, eta = _pair(theta, seed=4, dtype=dtype)
+    for f in (P.dexp_apply, P.dexp_inv_apply):
+        for jac in (jax.jacfwd, jax.jacrev):
+            g = jac(f, argnums=(0, 1))(xi, eta)
+            assert all(np.isfinite(x).all() for x in g), (f.__name__, theta)
+    h = jax.hessian(lambda x: jnp.sum(P.dexp_apply(x, eta) ** 2))(xi)
+    assert np.isfinite(h).all()
+
+
+@pytest.mark.parametrize("theta", [1e-3, 0.5, 2.0, np.pi - 1e-3])
+def test_twist_and_rate_is_the_body_velocity(theta):
+    # V = g⁻¹ġ and V̇ of g(t) = exp(ξ(t)) by finite differences of the group curve.
+    xi0, d1 = _pair(theta, seed=5)
+    _, d2 = _pair(theta, seed=6)
+    xi_t = lambda t: xi0 + t * d1 + 0.5 * t * t * d2  # noqa: E731
+    V, Vd = P.twist_and_rate(xi0, d1, d2)
+
+    def body(t, h=1e-5):
+        g = L.exp(xi_t(t))
+        return L.vee(L.inverse(g) @ (L.exp(xi_t(t + h)) - L.exp(xi_t(t - h))) / (2 * h))
+
+    np.testing.assert_allclose(V, body(0.0), atol=1e-8)
+    np.testing.assert_allclose(Vd, (body(1e-4) - body(-1e-4)) / 2e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("metric", [sj.ParkBrockett(1.0, 2.0), "coupled"])
+def test_structured_jacobian_is_exact(metric):
+    # Gauss–Newton uses HermiteScheme.residual_jacobian; its value and Jacobian
+    # must equal forward mode through the exact retracted residual.
+    from se3jax._hermite import HermiteData, HermiteScheme
+    from se3jax._minaccel import residual_factor
+
+    if metric == "coupled":
+        rng = np.random.default_rng(2)
+        Q, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+        metric = sj.LeftInvariant(jnp.asarray(Q @ np.diag(np.arange(1, 7.0)) @ Q.T))
+    U = residual_factor(metric.matrix())
+    sc = HermiteScheme()
+    rng = np.random.default_rng(8)
+    g = jnp.stack([L.exp(jnp.asarray(rng.normal(size=6))) for _ in range(2)])
+    V = jnp.asarray(rng.normal(size=(2, 6)))
+    d = HermiteData(jnp.asarray(0.7))
+    x0 = jnp.zeros((2, 12))
+
+    def exact(x):
+        return sc.element_residual(sc.retract_local((g, V), x), d, metric, U)
+
+    J, r = sc.residual_jacobian((g, V), d, metric, U)
+    np.testing.assert_allclose(r, exact(x0), atol=1e-13)
+    Je = jax.jacfwd(exact)(x0).reshape(r.shape[0], 24)
+    np.testing.assert_allclose(J, Je, rtol=1e-10, atol=1e-11)
