@@ -99,7 +99,7 @@ def measure(fn, kf, repeats):
     """(compile s, run s, outputs) of ``jit(vmap(fn))`` on the batch ``kf``."""
     vf = jax.vmap(fn)
     t = time.perf_counter()
-    c = jax.jit(vf).lower(kf).compile()
+    c = jax.jit(vf, compiler_options=sj.compiler_options()).lower(kf).compile()
     compile_s = time.perf_counter() - t
     out = jax.block_until_ready(c(kf))  # warm-up
     return compile_s, median_time(lambda: c(kf), repeats), out, c

@@ -58,7 +58,7 @@ def make_loss(max_iters=None):
 
 def compiled(fn, *args):
     t = time.perf_counter()
-    c = jax.jit(fn).lower(*args).compile()
+    c = jax.jit(fn, compiler_options=sj.compiler_options()).lower(*args).compile()
     return c, time.perf_counter() - t
 
 

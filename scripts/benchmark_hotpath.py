@@ -43,7 +43,8 @@ def batch(B, n):
 
 def measure(fn, args, repeats):
     t0 = time.perf_counter()
-    c = jax.jit(jax.vmap(fn)).lower(*args).compile()
+    c = jax.jit(jax.vmap(fn), compiler_options=sj.compiler_options())
+    c = c.lower(*args).compile()
     tc = time.perf_counter() - t0
     out = jax.block_until_ready(c(*args))  # warm-up
     t = median_time(lambda: c(*args), repeats)

@@ -7,6 +7,7 @@ twists are body twists ordered ``(ω, v)``.
 """
 
 from se3jax import lie
+from se3jax._compile import compiler_options
 from se3jax._expmap import expmap_spline
 from se3jax._geodesic import geodesic_path
 from se3jax._keyframes import Keyframes
@@ -25,6 +26,7 @@ __all__ = [
     "Metric",
     "ParkBrockett",
     "Trajectory",
+    "compiler_options",
     "describe_fault",
     "expmap_spline",
     "geodesic_path",

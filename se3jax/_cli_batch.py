@@ -58,7 +58,9 @@ def _solvers(method: str, chart: str, m: int | None) -> tuple[Callable, Callable
         out.update({k: traj.info[k] for k in INFO_KEYS if k in traj.info})
         return out
 
-    return one, jax.jit(jax.vmap(one, in_axes=(0, 0, None)))
+    return one, jax.jit(
+        jax.vmap(one, in_axes=(0, 0, None)), compiler_options=sj.compiler_options()
+    )
 
 
 def _stack(members: Sequence[KeyframeSet]):

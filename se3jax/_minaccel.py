@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from se3jax._checks import is_concrete
+from se3jax._compile import at_top_level, compiler_options
 from se3jax._expmap import _local as _expmap_local
 from se3jax._fd import FDScheme
 from se3jax._hermite import HermiteScheme
@@ -110,10 +111,7 @@ def _check_metric(metric: Metric, solver: str) -> None:
         )
 
 
-@functools.partial(
-    jax.jit, static_argnames=("scheme_name", "m", "solver", "max_iters", "certify")
-)
-def _solve(kf, metric, tol, *, scheme_name, m, solver, max_iters, certify):
+def _solve_impl(kf, metric, tol, *, scheme_name, m, solver, max_iters, certify):
     scheme = _SCHEMES[scheme_name]()
     # numpy (static): the implicit-derivative rule must not close over tracers.
     key_idx = np.arange(kf.n) * m
@@ -168,6 +166,18 @@ def _solve(kf, metric, tol, *, scheme_name, m, solver, max_iters, certify):
     info = dict(info)
     info["energy"] = energy(problem(kf, metric), state)
     return scheme.trajectory(state, node_times(kf.times, m), info, kf)
+
+
+@functools.cache
+def _jitted_solve(top_level: bool = False):
+    # Two jits: with se3jax's compiler options for an eager call, without them
+    # inside a user's trace (JAX takes options only at the top level). Built
+    # on first use: probing the options starts a backend, importing must not.
+    return jax.jit(
+        _solve_impl,
+        static_argnames=("scheme_name", "m", "solver", "max_iters", "certify"),
+        compiler_options=compiler_options() if top_level else None,
+    )
 
 
 def min_accel(
@@ -288,7 +298,7 @@ def min_accel(
         need_spd=solver in _MINIMISERS,
         solver=solver,
     )
-    traj = _solve(
+    traj = _jitted_solve(at_top_level())(
         kf,
         metric,
         tol,

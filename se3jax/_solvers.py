@@ -226,21 +226,23 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
         slope = -2 * value if merit_is_grad else -dec
         armijo = lambda a, v: v <= value + 1e-4 * a * slope  # noqa: E731
 
+        # The first pass evaluates the full step (a = 1); a single merit call
+        # in the loop body keeps one copy of it in the compiled program.
         def ls_cond(s):
             a, v, k = s
-            return (k < 30) & ~armijo(a, v) & ~converged
+            return (k == 0) | ((k < 31) & ~armijo(a, v) & ~converged)
 
         def ls_body(s):
             a, _, k = s
-            a = a * 0.5
+            a = jnp.where(k == 0, a, a * 0.5)
             v = merit(p.scheme.retract(c.state, a * step))
             return a, jnp.where(jnp.isfinite(v), v, jnp.inf), k + 1
 
-        v1 = merit(p.scheme.retract(c.state, step))
-        v1 = jnp.where(jnp.isfinite(v1), v1, jnp.inf)
         alpha, v, _ = jax.lax.while_loop(
-            ls_cond, ls_body, (jnp.asarray(1.0, dtype), v1, 0)
+            ls_cond, ls_body, (jnp.asarray(1.0, dtype), jnp.asarray(jnp.inf, dtype), 0)
         )
+        # Converged: the loop stopped after its first pass, so v is the full step's.
+        v1 = v
         # At convergence the full step is still taken when it does not raise
         # the merit: the test passed at c.state, and the energy test alone
         # leaves the state only sqrt(eps)-accurate (fine meshes hit the eps
@@ -274,7 +276,11 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
         return (c.it < max_iters) & ~c.converged & ~c.stalled
 
     inf = jnp.asarray(jnp.inf, dtype)
-    D0, Ls0 = jax.eval_shape(lambda s: linearize(s)[1:3], state0)
+    # The banded blocks' shapes, without tracing the linearisation a second
+    # time (eval_shape of it doubled the tracing cost of every solver).
+    b = p.scheme.nvar
+    D0 = jnp.zeros((num_nodes, b, b), dtype)
+    Ls0 = [jnp.zeros((num_nodes - k, b, b), dtype) for k in range(1, p.scheme.width)]
     zeros = lambda a: jnp.zeros(a.shape, a.dtype)  # noqa: E731
     init = _Carry(
         state0,

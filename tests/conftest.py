@@ -1,5 +1,15 @@
 """Test configuration: float64 available, hypothesis tuned for jitted code."""
 
+import os
+
+# The compiler options se3jax uses for its own entry points (se3jax/_compile.py),
+# for the whole process: many tests jit their own functions around se3jax, and
+# the suite is compile-bound. Set before JAX starts a backend.
+if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false"
+    ).strip()
+
 import jax
 import numpy as np
 import pytest

@@ -239,13 +239,13 @@ def test_fifty_keyframes(dtype):
 def test_solver_meeting_nan_stops_and_says_so(dtype):
     # Validation bypassed (the private solve, same compilation as solve()):
     # NaN in a keyframe must stop the solver without a claim of success.
-    from se3jax._minaccel import _solve, default_tol
+    from se3jax._minaccel import _jitted_solve, default_tol
 
     kf0 = random_keyframes(3, n=4, dtype=dtype)
     P = np.array(kf0.poses)
     P[1, 0, 3] = np.nan
     kf = sj.Keyframes(P, kf0.times, kf0.twist_start, kf0.twist_end, checks="status")
-    tr = _solve(
+    tr = _jitted_solve()(
         kf,
         sj.ParkBrockett(),
         jax.numpy.asarray(default_tol(dtype), dtype),

@@ -84,3 +84,26 @@ def test_user_jit_vmap_does_not_recompile():
         sets = [other_values(40 + i, 3, np.float64) for i in range(5)]
         jax.block_until_ready(solve(jax.tree.map(lambda *xs: jnp.stack(xs), *sets)))
         assert count[0] > first
+
+
+def test_compiler_options_and_their_fallback(monkeypatch):
+    from se3jax import _compile
+
+    opts = sj.compiler_options()
+    assert opts in ({}, {"xla_cpu_use_fusion_emitters": False})
+    # Accepted by a top-level jit (what the README tells users to do).
+    f = jax.jit(lambda x: 2 * x, compiler_options=opts)
+    assert float(f(3.0)) == 6.0
+    # Only outside every trace may se3jax pass them to its own jit.
+    assert _compile.at_top_level()
+    seen = []
+    jax.jit(lambda x: seen.append(_compile.at_top_level()) or x)(1.0)
+    jax.vmap(lambda x: seen.append(_compile.at_top_level()) or x)(jnp.ones(2))
+    assert seen == [False, False]
+    # A jaxlib that does not know the option: no options, not an error.
+    monkeypatch.setattr(_compile, "_OPTIONS", {"xla_se3jax_no_such_option": True})
+    _compile._supported.cache_clear()
+    try:
+        assert sj.compiler_options() == {}
+    finally:
+        _compile._supported.cache_clear()

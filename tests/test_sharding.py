@@ -16,7 +16,10 @@ import pytest
 @pytest.mark.slow
 def test_sharded_batch_matches_one_device_and_is_partitioned():
     worker = Path(__file__).with_name("sharding_worker.py")
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4")
+    flags = (
+        os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
+    )
+    env = dict(os.environ, XLA_FLAGS=flags.strip())
     env["JAX_PLATFORMS"] = "cpu"
     out = subprocess.run(
         [sys.executable, str(worker)],

@@ -1,0 +1,73 @@
+"""XLA compiler options for se3jax's programs (what they are, and why).
+
+The Gauss–Newton linearisation is a long chain of small element-wise
+operations (cross products, Taylor coefficients, their forward-mode
+derivatives), which XLA fuses into large loop kernels. On CPU, XLA's newer
+MLIR fusion emitters take about twice as long to compile such kernels as the
+classic elemental emitter, and the code they produce runs no faster here
+(measured, n = 5, Gauss–Newton, hermite: one configuration compiles in 17–19 s
+instead of 27–33 s, run times equal within noise; ``scripts/benchmark_hotpath.py``).
+So se3jax compiles its own entry points with the classic emitter.
+
+The options apply only to a computation se3jax compiles itself (an eager call
+of :func:`se3jax.min_accel`). A user who jits a function around se3jax (for
+example ``jax.jit(jax.vmap(sj.min_accel))``) compiles their own computation and
+can pass the same options::
+
+    jax.jit(jax.vmap(sj.min_accel), compiler_options=sj.compiler_options())
+
+or set them for the whole process before JAX starts,
+``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false``.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import jax
+
+__all__ = ["at_top_level", "compiler_options"]
+
+_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+
+
+@functools.cache
+def _supported() -> bool:
+    # A jaxlib that does not know the option (older or newer than the one
+    # measured) rejects it at compile time; then compile with the defaults.
+    try:
+        jax.jit(lambda: 0.0, compiler_options=dict(_OPTIONS)).lower().compile()
+    except Exception:  # any rejection means "not supported"
+        return False
+    return True
+
+
+def compiler_options() -> dict[str, Any]:
+    """XLA options for compiling se3jax computations faster, as a fresh dict.
+
+    Pass them to ``jax.jit(..., compiler_options=sj.compiler_options())`` when
+    jitting a function that calls se3jax; they only touch CPU code generation
+    (elsewhere they are ignored). Empty when the installed jaxlib does not
+    accept them.
+
+    Returns:
+        ``{option name: value}``, possibly empty.
+    """
+    return dict(_OPTIONS) if _supported() else {}
+
+
+def at_top_level() -> bool:
+    """True outside every JAX transformation (where ``jax.jit`` may take options).
+
+    JAX refuses ``compiler_options`` on a jit nested in another trace (jit,
+    vmap, grad). It has no public test for "not tracing"; this uses
+    ``jax._src.core.trace_state_clean`` and answers False (no options, nothing
+    lost but compile time) if that ever moves.
+    """
+    try:
+        from jax._src import core
+
+        return bool(core.trace_state_clean())
+    except Exception:  # a moved private API: be conservative
+        return False
