@@ -38,7 +38,16 @@ def test_actions_match_matrices(xi, eta):
     np.testing.assert_allclose(
         P.so3_exp_apply(xi[:3], eta[:3]), L.so3_exp(xi[:3]) @ eta[:3], atol=1e-12
     )
-    np.testing.assert_allclose(P.cross(xi[:3], eta[:3]), np.cross(xi[:3], eta[:3]))
+    # Rounding relative to |a||b| (XLA may fuse a multiply-add, and flushes
+    # subnormal products to zero, where numpy keeps them).
+    a, b = np.asarray(xi[:3]), np.asarray(eta[:3])
+    scale = np.linalg.norm(a) * np.linalg.norm(b)
+    np.testing.assert_allclose(
+        P.cross(xi[:3], eta[:3]),
+        np.cross(a, b),
+        rtol=1e-12,
+        atol=1e-15 * scale + 1e-300,
+    )
 
 
 @pytest.mark.parametrize("theta", [0.0, 1e-7, 0.2, 0.9, 1.1, 2.5, np.pi - 1e-6, np.pi])
