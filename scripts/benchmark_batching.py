@@ -11,7 +11,14 @@ Usage: python scripts/benchmark_batching.py [--out BENCHMARKS.md] [--quick]
    through the iterations would store every iterate; the implicit gradient
    stores none, so the figure must not grow with the cap.
 3. Throughput: a vmapped batch of B ∈ {1, …, 1024} problems, time per
-   problem and XLA's FLOP count per problem.
+   problem, XLA's FLOP count per problem and the Gauss–Newton iteration
+   counts; against it, the same problems solved one at a time (the first 64
+   of the set, each its own call).
+
+Problems differ in how many Gauss–Newton iterations they need (2 to 9 here),
+so a single problem is not a fair baseline: the gradient ratio is also given
+over 16 problems one at a time, and batches are compared with solving their
+own problems one at a time.
 
 Random spatial keyframe sets (n = 4, end twists, fixed seeds), Park–Brockett
 (α, β) = (1, 0.5), hermite m = 4, Gauss–Newton, float64. Every time is the
@@ -79,9 +86,34 @@ def gradient_cost(repeats):
         (_, conv), _ = cg(kf, METRIC)
         tf = median_time(lambda cf=cf, kf=kf: cf(kf, METRIC), repeats)
         tg = median_time(lambda cg=cg, kf=kf: cg(kf, METRIC), repeats)
-        rows.append((B, tcf, tcg, tf, tg, bool(jnp.all(conv))))
+        rows.append((str(B), tcf, tcg, tf, tg, bool(jnp.all(conv)), None))
         print("gradient", rows[-1], flush=True)
+        if B == 1:
+            rows.append(one_at_a_time_gradient(cf, cg, repeats))
     return rows
+
+
+def one_at_a_time_gradient(cf, cg, repeats, count=16):
+    """Forward and gradient of ``count`` problems, each its own call (same programs)."""
+    kfs = batch(count, seed=100)
+    tf, tg, ok = [], [], True
+    for i in range(count):
+        kf = jax.tree.map(lambda x, i=i: x[i], kfs)
+        tf.append(median_time(lambda kf=kf: cf(kf, METRIC), repeats))
+        tg.append(median_time(lambda kf=kf: cg(kf, METRIC), repeats))
+        ok &= bool(cg(kf, METRIC)[0][1])
+    ratios = [g / f for f, g in zip(tf, tg, strict=True)]
+    row = (
+        f"1, mean of {count} problems",
+        float("nan"),
+        float("nan"),
+        sum(tf) / count,
+        sum(tg) / count,
+        ok,
+        (min(ratios), max(ratios)),
+    )
+    print("gradient", row, flush=True)
+    return row
 
 
 def gradient_memory():
@@ -98,19 +130,34 @@ def gradient_memory():
     return rows
 
 
-def throughput(sizes, repeats):
+def _solve_one(k):
+    tr = sj.min_accel(k, METRIC, certify=False)
+    return tr.pose(jnp.linspace(0.0, 1.0, 5)), tr.info["iterations"]
+
+
+def throughput(sizes, repeats, single=64):
     rows = []
-    solve = jax.vmap(
-        lambda k: sj.min_accel(k, METRIC, certify=False).pose(jnp.linspace(0.0, 1.0, 5))
-    )
+    solve = jax.vmap(_solve_one)
     for B in sizes:
         kf = batch(B, seed=10_000)
         c, tc = compiled(solve, kf)
         flops = (c.cost_analysis() or {}).get("flops", float("nan"))
         t = median_time(lambda c=c, kf=kf: c(kf), repeats if B < 1024 else 3)
-        rows.append((B, tc, t, t / B, flops / B))
+        its = c(kf)[1]
+        rows.append((B, tc, t, t / B, flops / B, float(jnp.mean(its)), int(its.max())))
         print("throughput", rows[-1], flush=True)
-    return rows
+    # The same problems one at a time (the first `single` of the set, each its
+    # own call of the B = 1 program): the alternative that batching replaces.
+    kf = batch(single, seed=10_000)
+    c, _ = compiled(solve, jax.tree.map(lambda x: x[:1], kf))
+    ts, its = [], []
+    for i in range(single):
+        k1 = jax.tree.map(lambda x, i=i: x[i : i + 1], kf)
+        ts.append(median_time(lambda k1=k1: c(k1), repeats))
+        its.append(int(c(k1)[1][0]))
+    one = (single, sum(ts) / single, sum(its) / single, max(its))
+    print("one at a time", one, flush=True)
+    return rows, one
 
 
 def main(argv=None):
@@ -124,7 +171,7 @@ def main(argv=None):
     sizes = (1, 8) if args.quick else (1, 4, 16, 64, 256, 1024)
     g = gradient_cost(repeats)
     mem = [] if args.quick else gradient_memory()
-    thr = throughput(sizes, repeats)
+    thr, one = throughput(sizes, repeats, 8 if args.quick else 64)
 
     lines = [
         f"Machine: {machine()}.",
@@ -141,10 +188,14 @@ def main(argv=None):
         "value and gradient (ms) | ratio | converged |",
         "|---|---|---|---|---|---|---|",
     ]
-    for B, tcf, tcg, tf, tg, ok in g:
+    for B, tcf, tcg, tf, tg, ok, spread in g:
+        ratio = f"{tg / tf:.2f}"
+        if spread is not None:
+            ratio += f" (per problem {spread[0]:.2f}–{spread[1]:.2f})"
+        c = "—" if tcf != tcf else f"{tcf:.1f}"
+        cg = "—" if tcg != tcg else f"{tcg:.1f}"
         lines.append(
-            f"| {B} | {tcf:.1f} | {tcg:.1f} | {1e3 * tf:.1f} | {1e3 * tg:.1f} | "
-            f"{tg / tf:.2f} | {ok} |"
+            f"| {B} | {c} | {cg} | {1e3 * tf:.1f} | {1e3 * tg:.1f} | {ratio} | {ok} |"
         )
     if mem:
         lines += [
@@ -163,11 +214,21 @@ def main(argv=None):
         "until its slowest member converges):",
         "",
         "| batch B | compile (s) | batch time (ms) | per problem (ms) | "
-        "XLA FLOPs per problem |",
-        "|---|---|---|---|---|",
+        "XLA FLOPs per problem | GN iterations mean / max |",
+        "|---|---|---|---|---|---|",
     ]
-    for B, tc, t, tp, fp in thr:
-        lines.append(f"| {B} | {tc:.1f} | {1e3 * t:.1f} | {1e3 * tp:.2f} | {fp:.3g} |")
+    for B, tc, t, tp, fp, im, ix in thr:
+        lines.append(
+            f"| {B} | {tc:.1f} | {1e3 * t:.1f} | {1e3 * tp:.2f} | {fp:.3g} | "
+            f"{im:.2f} / {ix} |"
+        )
+    n1, t1, im1, ix1 = one
+    lines += [
+        "",
+        f"The first {n1} of these problems solved one at a time (the B = 1 program, "
+        f"one call each): {1e3 * t1:.2f} ms per problem on average, "
+        f"{im1:.2f} / {ix1} iterations (mean / max).",
+    ]
     text = "\n".join(lines) + "\n"
     print(text)
     if not args.quick:

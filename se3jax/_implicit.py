@@ -64,8 +64,11 @@ def implicit_solution(
     """Wrap a solver so that its solution differentiates implicitly.
 
     Args:
-        run: ``run(kf, metric, tol) -> (state, info)``, the iterative solve
-            (never differentiated).
+        run: ``run(kf, metric, tol) -> (state, info, hessian)``, the
+            iterative solve (never differentiated); ``hessian`` is the masked
+            banded ``(D, Ls)`` of the exact Hessian at ``state`` when the
+            solve formed it anyway (the certificate), else None, and is then
+            reused instead of formed a second time.
         problem: ``problem(kf, metric) -> Problem`` with the energy's
             dependence on θ (step lengths from the times, the metric, the free
             mask); ``U`` unused.
@@ -82,13 +85,13 @@ def implicit_solution(
 
     @jax.custom_jvp
     def solve(kf, metric, tol):
-        return run(kf, metric, tol)
+        return run(kf, metric, tol)[:2]
 
     @solve.defjvp
     def solve_jvp(primals, tangents):
         kf, metric, tol = primals
         dkf, dmetric, _ = tangents
-        state, info = run(kf, metric, tol)
+        state, info, hessian = run(kf, metric, tol)
         state = jax.lax.stop_gradient(state)
 
         def grad_z(kf, metric):
@@ -96,7 +99,10 @@ def implicit_solution(
             return _newton_linearize(p, anchor(state, kf), num_nodes, False)[3]
 
         _, g_dot = jax.jvp(grad_z, (kf, metric), (dkf, dmetric))
-        _, D, Ls, _ = _newton_linearize(problem(kf, metric), state, num_nodes)
+        if hessian is None:
+            _, D, Ls, _ = _newton_linearize(problem(kf, metric), state, num_nodes)
+        else:
+            D, Ls = jax.lax.stop_gradient(hessian)
 
         z_dot = -jax.lax.custom_linear_solve(
             lambda v: _banded_matvec(D, Ls, v),

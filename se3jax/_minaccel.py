@@ -24,7 +24,14 @@ from se3jax._hermite import HermiteScheme
 from se3jax._implicit import implicit_solution
 from se3jax._keyframes import Keyframes
 from se3jax._metrics import Klein, LeftInvariant, Metric, ParkBrockett
-from se3jax._solvers import Problem, energy, gauss_newton, hessian_inertia, newton
+from se3jax._solvers import (
+    Problem,
+    _newton_linearize,
+    energy,
+    gauss_newton,
+    hessian_inertia,
+    newton,
+)
 from se3jax._validate import guard, with_status
 
 __all__ = ["SOLVERS", "min_accel"]
@@ -151,12 +158,18 @@ def _solve_impl(kf, metric, tol, *, scheme_name, m, solver, max_iters, certify):
             from se3jax._external import solve_external
 
             state, info = solve_external(p, state0, nn, max_iters, tol, solver)
-        if certify or blocks is not None:
+        hessian = None  # the exact Hessian at the returned state, if formed
+        if certify and blocks is None:
+            _, D, Ls, _ = _newton_linearize(p, state, nn)
+            hessian = blocks = (D, Ls)
+        if blocks is not None:
+            # (Newton's blocks are its last linearisation's, one polishing
+            # step from `state`: good for the inertia, not for gradients.)
             n_pos, n_neg, n_zero = hessian_inertia(p, state, nn, blocks)
             info["inertia"] = jnp.stack([n_pos, n_neg, n_zero])
             info["is_minimum"] = (n_neg == 0) & (n_zero == 0)
         info["warm_start_energy"] = energy(p, state0)
-        return state, info
+        return state, info, hessian
 
     # Derivatives of the optimum by the implicit function theorem (_implicit.py),
     # not through the iterations.

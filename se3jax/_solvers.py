@@ -281,7 +281,6 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
     b = p.scheme.nvar
     D0 = jnp.zeros((num_nodes, b, b), dtype)
     Ls0 = [jnp.zeros((num_nodes - k, b, b), dtype) for k in range(1, p.scheme.width)]
-    zeros = lambda a: jnp.zeros(a.shape, a.dtype)  # noqa: E731
     init = _Carry(
         state0,
         inf,
@@ -290,8 +289,8 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
         jnp.asarray(0, jnp.int32),
         jnp.asarray(False),
         jnp.asarray(False),
-        zeros(D0),
-        [zeros(x) for x in Ls0],
+        D0,
+        Ls0,
         jnp.full((max_iters + 1,), jnp.nan, dtype),
     )
     c = jax.lax.while_loop(cond, body, init)

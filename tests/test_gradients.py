@@ -152,6 +152,35 @@ def test_forward_mode_matches_reverse_mode():
     np.testing.assert_allclose(float(jvp), float(rev), rtol=1e-9)
 
 
+def test_certified_gradient_reuses_the_hessian(monkeypatch):
+    # certify=True (the default) forms the exact Hessian at the solution for
+    # the inertia; the implicit rule must reuse it, not form a second one, and
+    # give the gradient of certify=False (which the finite-difference tests
+    # check). (Newton's own blocks are one polishing step from the solution,
+    # so with Newton the rule still forms its Hessian.)
+    import se3jax._implicit as imp
+
+    calls = []
+    lin = imp._newton_linearize
+
+    def counting(p, state, num_nodes, with_hessian=True):
+        calls.append(with_hessian)
+        return lin(p, state, num_nodes, with_hessian)
+
+    monkeypatch.setattr(imp, "_newton_linearize", counting)
+    kf, ts = problem()
+    metric = sj.ParkBrockett(1.3, 0.7)
+
+    def loss(kf, metric):  # certify=True: a trace of its own
+        return sampled_loss(sj.min_accel(kf, metric), ts)
+
+    got = jax.jit(jax.grad(loss, argnums=(0, 1)))(kf, metric)
+    assert calls and not any(calls), calls  # only the gradient, no Hessian
+    want = loss_fns("hermite", "pb")[1](kf, metric)
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+
+
 def test_float32_gradients_are_finite():
     kf, _ = problem(np.float32)
     _, G = loss_fns("hermite", "pb", np.float32)
