@@ -194,7 +194,13 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
     """
     eps = jnp.finfo(_dtype(p)).eps
     dtype = _dtype(p)
+    # The linearisation and the merit as inner jits: under vmap, batching the
+    # while loops re-batches their bodies several times (a fixpoint over which
+    # carries are batched, then once more); an inner jit's batched jaxpr is
+    # cached, so each is batched once. (Compiled the same: XLA inlines it.)
+    linearize = jax.jit(linearize)
 
+    @jax.jit
     def merit(state):
         if merit_is_grad:  # ½|∇J|² (Newton: the direction descends on it)
             _, _, _, g = _newton_linearize(p, state, num_nodes, with_hessian=False)

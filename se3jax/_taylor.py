@@ -15,10 +15,32 @@ after a few more divisions) at moderate angles.
 Grad safety: both branches are evaluated, so the direct branch is fed a dummy
 angle (1.0) wherever the Taylor branch is selected ("double where"); otherwise
 its NaN/inf derivative at θ = 0 would poison the gradient through ``where``.
+
+Derivatives in closed form: all of these but ``coef_k`` belong to one family,
+``F_n(s) = Σ_k (−s)^k / (2k + n)!`` (``sinc = F_1``, ``(1 − cos θ)/θ² = F_2``,
+``(θ − sin θ)/θ³ = F_3``, ``coef_d = F_4``, ``coef_e = (F_4 − 3F_5)/2``), and
+``F_n' = (n F_{n+2} − F_{n+1}) / 2`` exactly (differentiate the series). Each
+function carries that rule as its ``custom_jvp``, so its derivatives of any
+order are a few multiply-adds of other members instead of JAX differentiating
+both branches, the double ``where`` and the trigonometry. That matters because
+the solver's linearisation differentiates Φ's coefficients twice at every
+quadrature point and the exact Hessian three times: measured (n = 5, default
+m, one problem), the element Jacobians of a Gauss–Newton linearisation run in
+1.1–1.6 ms instead of 2.2 and the exact Hessian in 7.3–7.7 ms instead of 13.6,
+and third derivatives are accurate to 5e-12 where autodiff of the direct
+formulas lost 1.5e-3 near the switch (float32: 2e-5 against 170%).
+Members past ``F_4`` occur only in derivatives; they are a 14-term Taylor
+polynomial up to θ = 4, above which the upward recurrence
+``F_{n+2} = (1/n! − F_n)/s`` from ``F_1``, ``F_2`` is stable. Each function is
+also a ``jax.jit``: traced once per shape however often a trace calls it.
 """
 
 from __future__ import annotations
 
+import functools
+import math
+
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
@@ -26,6 +48,7 @@ __all__ = [
     "coef_d",
     "coef_e",
     "coef_k",
+    "family",
     "one_minus_cos_over_sq",
     "sin_residual_over_cube",
     "sinc",
@@ -129,3 +152,73 @@ def coef_k(t2: Float[Array, "*b"]) -> Float[Array, "*b"]:
         direct,
         (1 / 12, 1 / 720, 1 / 30240, 1 / 1209600, 1 / 47900160, 691 / 1307674368000),
     )
+
+
+# -- closed-form derivatives (module docstring) --------------------------------
+def family(n: int):
+    """``F_n(s) = Σ_k (−s)^k / (2k + n)!`` as a function of ``s = θ²``, for n ≥ 1.
+
+    ``F_1 … F_4`` are :func:`sinc`, :func:`one_minus_cos_over_sq`,
+    :func:`sin_residual_over_cube` and :func:`coef_d`. Every member is
+    differentiable to any order through ``F_n' = (n F_{n+2} − F_{n+1}) / 2``.
+
+    Args:
+        n: the member, a Python int ≥ 1.
+
+    Returns:
+        The elementwise function ``(*b) → (*b)``.
+    """
+    if not isinstance(n, int) or n < 1:
+        raise ValueError(f"family: the member n must be an int >= 1, got F_{n}")
+    return _NAMED[n] if n in _NAMED else _tail(n)
+
+
+def _family_derivative(n: int, t2: Array) -> Array:
+    return (n * family(n + 2)(t2) - family(n + 1)(t2)) / 2
+
+
+def _with_derivative(fn, derivative):
+    fn = jax.custom_jvp(fn)
+    fn.defjvp(lambda p, t: (fn(p[0]), derivative(p[0]) * t[0]))
+    # jit: traced once per shape and dtype, however often it is called (and
+    # differentiated) in a trace; lowered as one function called many times.
+    return jax.jit(fn)
+
+
+# Beyond θ = 4 the Taylor series of F_n (n ≥ 5) needs more than 14 terms; from
+# there the upward recurrence loses at most a factor (n+1)(n+2)/θ² per step.
+_TAIL_SWITCH = 16.0
+_TAIL_TERMS = 14
+
+
+@functools.cache
+def _tail(n: int):
+    coefs = tuple((-1) ** k / math.factorial(2 * k + n) for k in range(_TAIL_TERMS))
+
+    def f(t2):
+        big = t2 > _TAIL_SWITCH
+        s = jnp.where(big, t2, _TAIL_SWITCH)  # the unselected branch stays finite
+        t = jnp.sqrt(s)
+        j, fj = (1, jnp.sin(t) / t) if n % 2 else (2, 2 * jnp.sin(t / 2) ** 2 / s)
+        while j < n:
+            fj = (1 / math.factorial(j) - fj) / s
+            j += 2
+        return jnp.where(big, fj, _poly(jnp.where(big, 0, t2), coefs))
+
+    f.__name__ = f"F_{n}"
+    return _with_derivative(f, functools.partial(_family_derivative, n))
+
+
+sinc = _with_derivative(sinc, functools.partial(_family_derivative, 1))
+one_minus_cos_over_sq = _with_derivative(
+    one_minus_cos_over_sq, functools.partial(_family_derivative, 2)
+)
+sin_residual_over_cube = _with_derivative(
+    sin_residual_over_cube, functools.partial(_family_derivative, 3)
+)
+coef_d = _with_derivative(coef_d, functools.partial(_family_derivative, 4))
+# coef_e = (F_4 − 3 F_5) / 2, so coef_e' = (7 F_6 − F_5 − 15 F_7) / 4.
+coef_e = _with_derivative(
+    coef_e, lambda t2: (7 * _tail(6)(t2) - _tail(5)(t2) - 15 * _tail(7)(t2)) / 4
+)
+_NAMED = {1: sinc, 2: one_minus_cos_over_sq, 3: sin_residual_over_cube, 4: coef_d}
