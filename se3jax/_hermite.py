@@ -205,6 +205,95 @@ class HermiteScheme:
             J, r = d.on * J, d.on * r
         return J, r
 
+    def energy_hessian(self, local, d: HermiteData, metric: Metric):
+        """Energy, gradient and exact Hessian in the node increments x, at x = 0.
+
+        Equal to ``jax.hessian`` of :meth:`element_energy` after
+        ``retract_local`` (tested), at about half the cost, by the chain rule
+        through the element's structure: x → y = (Δ, V₀, m₁) (exact to second
+        order, by autodiff of the matrix log), y → z = (ξ, ξ̇, ξ̈) at each
+        point (the Hermite basis, scalars), and the point density
+        ``f(z) = ⟨A, A⟩_W``. Since ``A = Φ(ξ)ξ̈ + c(ξ, ξ̇)`` is affine in ξ̈,
+        ``∇²f = 2 (J_Aᵀ W J_A + ∇²⟨λ, A⟩)`` with ``λ = W A`` held fixed needs
+        second derivatives only along the 12 directions (ξ, ξ̇): the ξ̈ columns
+        of ``∇²⟨λ, A⟩`` are the transposes of its ξ̈ rows, and its ξ̈ξ̈ block
+        is zero.
+
+        Args:
+            local: ``((2, 4, 4), (2, 6))`` poses and twists of nodes k, k+1.
+            d: the element's data (step length, ragged flag).
+            metric: the metric W.
+
+        Returns:
+            ``(e, g, H)``: ``()``, ``(24,)``, ``(24, 24)``, variables ordered
+            ``(δ_k, dV_k, δ_{k+1}, dV_{k+1})``.
+        """
+        g, V = local
+        h = d.h
+        W = metric.matrix().astype(h.dtype)
+
+        def ymap(x):
+            x = x.reshape(2, 12)
+            dl = log(inverse(g[0] @ exp(x[0, :6])) @ (g[1] @ exp(x[1, :6])))
+            return jnp.concatenate(
+                [dl, V[0] + x[0, 6:], dexp_inv_apply(dl, V[1] + x[1, 6:])]
+            )
+
+        x0 = jnp.zeros(24, h.dtype)
+        y, M = jax.linearize(ymap, x0)
+        M = jax.vmap(M, out_axes=1)(jnp.eye(24, dtype=h.dtype))  # (18, 24)
+        xi, dxi, ddxi = self._polys(y[:6], y[6:12], y[12:], h)
+        one = jnp.ones((1,), h.dtype)
+        basis = jax.jacfwd(
+            lambda c: jnp.stack(self._polys(c[0:1], c[1:2], c[2:3], h))[..., 0]
+        )(jnp.concatenate([one, one, one]))  # (k, q, j)
+
+        def accel(a, b, c):
+            return metric.covariant_accel(*twist_and_rate(a, b, c))
+
+        def point(a, b, c):
+            A = accel(a, b, c)
+            JA = jnp.concatenate(
+                [
+                    jax.jacfwd(lambda t: accel(t, b, c))(a),
+                    jax.jacfwd(lambda t: accel(a, t, c))(b),
+                    jax.jacfwd(lambda t: accel(a, b, t))(c),
+                ],
+                1,
+            )  # (6, 18)
+            lam = W @ A
+
+            def s_grad(ab):
+                return jax.grad(lambda z: lam @ accel(z[:6], z[6:12], z[12:]))(
+                    jnp.concatenate([ab, c])
+                )
+
+            S = jax.jacfwd(s_grad)(jnp.concatenate([a, b]))  # (18, 12)
+            S = jnp.concatenate(
+                [S, jnp.concatenate([S[12:].T, jnp.zeros((6, 6), h.dtype)])], 1
+            )
+            Hf = 2 * (JA.T @ W @ JA + S)
+            return A, 2 * (JA.T @ lam), Hf
+
+        A, gq, Hq = jax.vmap(point)(xi, dxi, ddxi)  # (q, 6), (q, 18), (q, 18, 18)
+        wq = h * jnp.asarray(self.w, h.dtype)
+        e = jnp.sum(wq * metric.inner(A, A))
+        bq = jnp.transpose(basis, (1, 0, 2))  # (q, k, j)
+        gy = jnp.einsum("q,qkj,qki->ji", wq, bq, gq.reshape(-1, 3, 6)).reshape(18)
+        Hy = jnp.einsum(
+            "q,qkj,qlm,qkalb->jamb",
+            wq,
+            bq,
+            bq,
+            Hq.reshape(-1, 3, 6, 3, 6),
+        ).reshape(18, 18)
+        gy_fixed = jax.lax.stop_gradient(gy)
+        Hx = M.T @ Hy @ M + jax.hessian(lambda x: gy_fixed @ ymap(x))(x0)
+        gx = M.T @ gy
+        if d.on is not None:
+            e, gx, Hx = d.on * e, d.on * gx, d.on * Hx
+        return e, gx, Hx
+
     # -- problem set-up --------------------------------------------------------
     @staticmethod
     def initial_state(kf, warm: Trajectory, node_times, key_idx):

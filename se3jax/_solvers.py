@@ -143,6 +143,14 @@ def _newton_linearize(p: Problem, state, num_nodes: int, with_hessian: bool = Tr
         return p.scheme.element_energy(p.scheme.retract_local(loc, x), h, p.metric)
 
     z = _zeros_local(p, E, dtype)
+    if with_hessian and getattr(p.scheme, "energy_hessian", None) is not None:
+        # The scheme's structured Hessian (equal to jax.hessian below, about
+        # half the cost).
+        e_val, gl, H = jax.vmap(
+            lambda loc, h: p.scheme.energy_hessian(loc, h, p.metric)
+        )(local, p.h)
+        D, Ls, g = _assemble(p, H, gl, num_nodes)
+        return jnp.sum(e_val), D, Ls, g
     e_val, gl = jax.vmap(jax.value_and_grad(en))(z, local, p.h)
     gl = gl.reshape(E, -1)
     if with_hessian:

@@ -125,3 +125,62 @@ def test_structured_jacobian_is_exact(metric):
     np.testing.assert_allclose(r, exact(x0), atol=1e-13)
     Je = jax.jacfwd(exact)(x0).reshape(r.shape[0], 24)
     np.testing.assert_allclose(J, Je, rtol=1e-10, atol=1e-11)
+
+
+@pytest.mark.parametrize(
+    ("metric", "dtype"),
+    [
+        (sj.ParkBrockett(1.0, 2.0), jnp.float32),
+        (sj.Klein(), jnp.float64),
+        ("coupled", jnp.float64),
+    ],
+)
+def test_structured_hessian_is_exact(metric, dtype):
+    # Newton, the certificate and the implicit gradient use
+    # HermiteScheme.energy_hessian; it must equal jax.hessian of the exact
+    # retracted element energy, whatever the metric and relative pose:
+    # random, near the identity, near π; on valid and on ragged steps.
+    from se3jax._hermite import HermiteData, HermiteScheme
+
+    if metric == "coupled":
+        rng = np.random.default_rng(2)
+        Q, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+        metric = sj.LeftInvariant(jnp.asarray(Q @ np.diag(np.arange(1, 7.0)) @ Q.T))
+    sc = HermiteScheme()
+    rng = np.random.default_rng(9)
+    rel = rng.normal(size=(4, 6))
+    rel[1] *= 1e-7
+    rel[2, :3] *= (np.pi - 1e-4) / np.linalg.norm(rel[2, :3])
+    g0 = [L.exp(jnp.asarray(x)) for x in rng.normal(size=(4, 6))]
+    g = jnp.stack(
+        [
+            jnp.stack([a, a @ L.exp(jnp.asarray(r))])
+            for a, r in zip(g0, rel, strict=True)
+        ]
+    )
+    g = g.astype(dtype)
+    V = jnp.asarray(rng.normal(size=(4, 2, 6)), dtype)
+    h = jnp.asarray([0.7, 1.3, 0.4, 0.9], dtype)
+    on = jnp.asarray([1.0, 0.0, 0.5, 1.0], dtype)
+
+    def both(g, V, d):
+        def exact(x):
+            return sc.element_energy(sc.retract_local((g, V), x), d, metric)
+
+        x0 = jnp.zeros((2, 12), dtype)
+        ref = exact(x0), jax.grad(exact)(x0).reshape(24), jax.hessian(exact)(x0)
+        return sc.energy_hessian((g, V), d, metric), (*ref[:2], ref[2].reshape(24, 24))
+
+    # (Ragged data only: the valid-step path differs by the final factor.)
+    run = jax.jit(
+        jax.vmap(lambda g, V, h, o: both(g, V, HermiteData(h, o))),
+        compiler_options=sj.compiler_options(),
+    )
+    (e, gx, H), (e_ref, g_ref, H_ref) = run(g, V, h, on)
+    assert H.dtype == dtype
+    scale = jnp.max(jnp.abs(H_ref), (1, 2)) + 1
+    np.testing.assert_allclose(e, e_ref, rtol=tol(dtype, 1e-12, 1e-5))
+    err_g = jnp.max(jnp.abs(gx - g_ref), 1) / scale
+    err_h = jnp.max(jnp.abs(H - H_ref), (1, 2)) / scale
+    np.testing.assert_array_less(err_g, tol(dtype, 1e-12, 1e-5))
+    np.testing.assert_array_less(err_h, tol(dtype, 1e-12, 1e-5))
