@@ -28,6 +28,7 @@ median of several runs after compilation; compile times are reported apart.
 from __future__ import annotations
 
 import argparse
+import inspect
 import os
 import sys
 import time
@@ -135,6 +136,9 @@ def _solve_one(k):
     return tr.pose(jnp.linspace(0.0, 1.0, 5)), tr.info["iterations"]
 
 
+CHUNK = inspect.signature(sj.min_accel).parameters["batch_chunk"].default
+
+
 def throughput(sizes, repeats, single=64):
     rows = []
     solve = jax.vmap(_solve_one)
@@ -144,7 +148,12 @@ def throughput(sizes, repeats, single=64):
         flops = (c.cost_analysis() or {}).get("flops", float("nan"))
         t = median_time(lambda c=c, kf=kf: c(kf), repeats if B < 1024 else 3)
         its = c(kf)[1]
-        rows.append((B, tc, t, t / B, flops / B, float(jnp.mean(its)), int(its.max())))
+        # XLA counts a loop body once: above batch_chunk the program is a
+        # lax.map over chunks, so its count is one chunk's.
+        per = min(B, CHUNK)
+        rows.append(
+            (B, tc, t, t / B, flops / per, float(jnp.mean(its)), int(its.max()))
+        )
         print("throughput", rows[-1], flush=True)
     # The same problems one at a time (the first `single` of the set, each its
     # own call of the B = 1 program): the alternative that batching replaces.
@@ -211,7 +220,8 @@ def main(argv=None):
     lines += [
         "",
         "Batched throughput, `jax.jit(jax.vmap(min_accel))` (the batch iterates "
-        "until its slowest member converges):",
+        f"until its slowest member converges; above {CHUNK} members, in chunks of "
+        f"at most {CHUNK}, each until its own slowest member converges):",
         "",
         "| batch B | compile (s) | batch time (ms) | per problem (ms) | "
         "XLA FLOPs per problem | GN iterations mean / max |",

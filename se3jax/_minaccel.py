@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from se3jax._checks import is_concrete
+from se3jax._chunks import in_chunks
 from se3jax._compile import at_top_level, compiler_options
 from se3jax._expmap import _local as _expmap_local
 from se3jax._fd import FDScheme
@@ -118,7 +119,9 @@ def _check_metric(metric: Metric, solver: str) -> None:
         )
 
 
-def _solve_impl(kf, metric, tol, *, scheme_name, m, solver, max_iters, certify):
+def _solve_impl(
+    kf, metric, tol, *, scheme_name, m, solver, max_iters, certify, batch_chunk=None
+):
     scheme = _SCHEMES[scheme_name]()
     # numpy (static): the implicit-derivative rule must not close over tracers.
     key_idx = np.arange(kf.n) * m
@@ -171,6 +174,8 @@ def _solve_impl(kf, metric, tol, *, scheme_name, m, solver, max_iters, certify):
         info["warm_start_energy"] = energy(p, state0)
         return state, info, hessian
 
+    if batch_chunk is not None:
+        run = in_chunks(run, batch_chunk)
     # Derivatives of the optimum by the implicit function theorem (_implicit.py),
     # not through the iterations.
     anchor = lambda state, kf: scheme.anchor(state, kf, key_idx)  # noqa: E731
@@ -188,7 +193,14 @@ def _jitted_solve(top_level: bool = False):
     # on first use: probing the options starts a backend, importing must not.
     return jax.jit(
         _solve_impl,
-        static_argnames=("scheme_name", "m", "solver", "max_iters", "certify"),
+        static_argnames=(
+            "scheme_name",
+            "m",
+            "solver",
+            "max_iters",
+            "certify",
+            "batch_chunk",
+        ),
         compiler_options=compiler_options() if top_level else None,
     )
 
@@ -204,6 +216,7 @@ def min_accel(
     tol: float | None = None,
     certify: bool = True,
     checks: str = "raise",
+    batch_chunk: int | None = 256,
 ):
     """Minimum-acceleration motion through keyframes (Žefran & Kumar §4).
 
@@ -251,6 +264,12 @@ def min_accel(
             (bit mask, :func:`se3jax.describe_fault`) and
             ``info["input_fault_index"]`` say which members were bad, and those
             are solved as a placeholder problem (finite, ``converged`` False).
+        batch_chunk: under ``jax.vmap``, a batch of more members than this is
+            solved in chunks of at most this many, one chunk after another, so
+            that each chunk iterates until its own slowest member converges
+            rather than the whole batch until the slowest of all (static;
+            ``None``: one piece, e.g. on an accelerator where width is cheap).
+            Results do not depend on it beyond rounding.
 
     Raises:
         ValueError: unknown scheme, solver or checks, bad samples_per_segment,
@@ -299,6 +318,14 @@ def min_accel(
             f"min_accel: max_iters must be an integer ≥ 1, got {max_iters!r}"
         )
     max_iters = int(max_iters)
+    if batch_chunk is not None and (
+        isinstance(batch_chunk, bool)
+        or not isinstance(batch_chunk, int | np.integer)
+        or batch_chunk < 1
+    ):
+        raise ValueError(
+            f"min_accel: batch_chunk must be an integer ≥ 1 or None, got {batch_chunk!r}"
+        )
     tol = default_tol(kf.dtype) if tol is None else tol
     if is_concrete(tol) and not (np.ndim(tol) == 0 and np.isfinite(tol) and tol >= 0):
         raise ValueError(f"min_accel: tol must be a finite number ≥ 0, got {tol!r}")
@@ -320,5 +347,6 @@ def min_accel(
         solver=solver,
         max_iters=max_iters,
         certify=bool(certify),
+        batch_chunk=None if batch_chunk is None else int(batch_chunk),
     )
     return with_status(traj, status)

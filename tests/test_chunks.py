@@ -1,0 +1,98 @@
+"""Large batches solved in chunks (``min_accel(batch_chunk=...)``, ``_chunks.py``)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import random_keyframes
+
+import se3jax as sj
+from se3jax._chunks import _split, in_chunks
+
+
+def _loop(x, a):
+    # A while loop whose trip count depends on the member.
+    def body(c):
+        return c[0] * 0.5 + a, c[1] + 1
+
+    return jax.lax.while_loop(
+        lambda c: jnp.abs(c[0] - 2 * a) > 1e-3 * x, body, (x, jnp.asarray(0))
+    )
+
+
+@pytest.mark.parametrize("B", [1, 4, 5, 11, 16])
+def test_helper_equals_vmap(B):
+    x = jnp.linspace(1.0, 30.0, B)
+    ref = jax.vmap(_loop, (0, None))(x, 1.0)
+    f = in_chunks(_loop, 4)
+    for out in [
+        jax.vmap(f, (0, None))(x, 1.0),
+        jax.jit(jax.vmap(f, (0, None)))(x, 1.0),
+        jax.vmap(f)(x, jnp.full(B, 1.0)),  # both arguments batched
+    ]:
+        np.testing.assert_array_equal(out[0], ref[0])
+        np.testing.assert_array_equal(out[1], ref[1])
+    # Nested vmap (the inner level is chunked) and a plain call.
+    xx = jnp.stack([x, 2 * x])
+    out = jax.vmap(jax.vmap(f, (0, None)), (0, None))(xx, 1.0)
+    np.testing.assert_array_equal(
+        out[1], jax.vmap(jax.vmap(_loop, (0, None)), (0, None))(xx, 1.0)[1]
+    )
+    np.testing.assert_array_equal(f(x[0], 1.0)[1], _loop(x[0], 1.0)[1])
+
+
+def test_split_is_least_padding():
+    for B in range(1, 300):
+        for chunk in [1, 3, 64, 256]:
+            k, c = _split(B, chunk)
+            assert c <= chunk and k * c >= B and k * c - B < k
+
+
+def _batch(B, n=4):
+    return jax.tree.map(
+        lambda *x: jnp.stack(x), *[random_keyframes(100 + i, n=n) for i in range(B)]
+    )
+
+
+def test_chunked_batch_equals_one_piece():
+    # 7 members in chunks of at most 3: k = 3 chunks of 3, two padded members.
+    kf = _batch(7)
+
+    def solve(chunk):
+        return jax.jit(jax.vmap(lambda k: sj.min_accel(k, batch_chunk=chunk)))(kf)
+
+    a, b = solve(3), solve(None)
+    t = jnp.linspace(0.0, 1.0, 9)
+
+    def sample(tr, ts):
+        return tr.pose(ts[0] + t * (ts[-1] - ts[0]))
+
+    pa, pb = jax.vmap(sample)(a, kf.times), jax.vmap(sample)(b, kf.times)
+    np.testing.assert_allclose(pa, pb, atol=1e-9)
+    assert bool(jnp.all(a.info["converged"]))
+    np.testing.assert_array_equal(a.info["iterations"], b.info["iterations"])
+    np.testing.assert_array_equal(a.info["is_minimum"], b.info["is_minimum"])
+
+
+def test_gradient_through_a_chunked_batch():
+    kf = _batch(5)
+
+    def loss(poses, chunk):
+        k = sj.Keyframes(poses, kf.times, kf.twist_start, kf.twist_end)
+
+        def one(k):
+            tr = sj.min_accel(k, batch_chunk=chunk, certify=False)
+            return jnp.sum(tr.pose(0.5 * (k.times[0] + k.times[-1]))[:3, 3] ** 2)
+
+        return jnp.sum(jax.vmap(one)(k))
+
+    ga = jax.jit(jax.grad(loss), static_argnums=1)(kf.poses, 2)
+    gb = jax.jit(jax.grad(loss), static_argnums=1)(kf.poses, None)
+    np.testing.assert_allclose(ga, gb, rtol=1e-8, atol=1e-10)
+    assert bool(jnp.all(jnp.isfinite(ga)))
+
+
+@pytest.mark.parametrize("bad", [0, -1, 2.5, True])
+def test_bad_batch_chunk_is_refused(bad):
+    with pytest.raises(ValueError, match="batch_chunk"):
+        sj.min_accel(random_keyframes(0, n=3), batch_chunk=bad)
