@@ -28,7 +28,6 @@ median of several runs after compilation; compile times are reported apart.
 from __future__ import annotations
 
 import argparse
-import inspect
 import os
 import sys
 import time
@@ -44,8 +43,10 @@ from _bench_md import machine, median_time, write_section  # noqa: E402
 from helpers import random_keyframes  # noqa: E402
 
 import se3jax as sj  # noqa: E402
+from se3jax._chunks import _split  # noqa: E402
 
 N_KEY = 4
+CHUNK = 256  # min_accel(batch_chunk=...): batches above it are solved in chunks
 METRIC = sj.ParkBrockett(1.0, 0.5)
 
 
@@ -132,11 +133,8 @@ def gradient_memory():
 
 
 def _solve_one(k):
-    tr = sj.min_accel(k, METRIC, certify=False)
+    tr = sj.min_accel(k, METRIC, certify=False, batch_chunk=CHUNK)
     return tr.pose(jnp.linspace(0.0, 1.0, 5)), tr.info["iterations"]
-
-
-CHUNK = inspect.signature(sj.min_accel).parameters["batch_chunk"].default
 
 
 def throughput(sizes, repeats, single=64):
@@ -150,7 +148,7 @@ def throughput(sizes, repeats, single=64):
         its = c(kf)[1]
         # XLA counts a loop body once: above batch_chunk the program is a
         # lax.map over chunks, so its count is one chunk's.
-        per = min(B, CHUNK)
+        per = _split(B, CHUNK)[1] if B > CHUNK else B
         rows.append(
             (B, tc, t, t / B, flops / per, float(jnp.mean(its)), int(its.max()))
         )

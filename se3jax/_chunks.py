@@ -20,7 +20,7 @@ __all__ = ["in_chunks"]
 
 
 def _split(axis_size: int, chunk: int) -> tuple[int, int]:
-    """``(k, c)``: k chunks of c members, ``k c ≥ axis_size``, c ≤ chunk, least padding."""
+    """``(k, c)``: the fewest chunks k, of c ≤ chunk members, with the least padding ``k c − axis_size`` for that k."""
     k = -(-axis_size // chunk)
     return k, -(-axis_size // k)
 
@@ -32,13 +32,17 @@ def in_chunks(fun: Callable, chunk: int) -> Callable:
     ``k = ⌈B / chunk⌉`` chunks of ``c = ⌈B / k⌉`` (the batch padded with copies
     of its first member up to ``k c``, padding discarded), and a ``lax.map``
     runs ``vmap(fun)`` over one chunk after another. Chunk j holds members
-    ``j, j + k, j + 2k, …`` (a strided split, so that a batch axis sharded
-    in contiguous blocks stays sharded along the vmapped axis). Smaller batches,
-    and calls without ``vmap``, run ``fun`` as it is. Results are the same as
-    ``vmap(fun)``'s up to the order of floating-point reductions.
+    ``j, j + k, j + 2k, …`` (a strided split: without padding, and with c
+    divisible by the device count, a batch axis sharded in contiguous blocks
+    stays sharded along the vmapped axis; untested on a mesh). Smaller
+    batches, and calls without ``vmap``, run ``fun`` as it is. Results are the
+    same as ``vmap(fun)``'s up to the order of floating-point reductions. Under
+    nested ``vmap`` only the innermost axis reaches the rule; outer axes batch
+    the chunked program as a whole.
 
     ``fun`` must not be differentiated through (it is the iterative solve that
-    ``_implicit.implicit_solution`` never differentiates).
+    ``_implicit.implicit_solution`` never differentiates), and must not close
+    over batched tracers (JAX's ``custom_vmap`` requires it).
 
     Args:
         fun: a function of arrays (pytrees) for one member.
@@ -47,6 +51,8 @@ def in_chunks(fun: Callable, chunk: int) -> Callable:
     Returns:
         the wrapped function, same signature.
     """
+    if chunk < 1:
+        raise ValueError(f"in_chunks: chunk must be ≥ 1, got {chunk}")
     wrapped = custom_vmap(fun)
 
     @wrapped.def_vmap

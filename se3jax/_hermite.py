@@ -231,6 +231,7 @@ class HermiteScheme:
         g, V = local
         h = d.h
         W = metric.matrix().astype(h.dtype)
+        W = 0.5 * (W + W.T)  # the energy sees only W's symmetric part
 
         def ymap(x):
             x = x.reshape(2, 12)
@@ -287,8 +288,7 @@ class HermiteScheme:
             bq,
             Hq.reshape(-1, 3, 6, 3, 6),
         ).reshape(18, 18)
-        gy_fixed = jax.lax.stop_gradient(gy)
-        Hx = M.T @ Hy @ M + jax.hessian(lambda x: gy_fixed @ ymap(x))(x0)
+        Hx = M.T @ Hy @ M + jax.hessian(lambda x: gy @ ymap(x))(x0)
         gx = M.T @ gy
         if d.on is not None:
             e, gx, Hx = d.on * e, d.on * gx, d.on * Hx

@@ -59,6 +59,10 @@ class Metric(eqx.Module):
     def covariant_accel(self, V: _Twist, Vdot: _Twist) -> _Twist:
         """Covariant acceleration ``V̇ − W⁻¹ ad_Vᵀ W V`` in body coordinates.
 
+        A subclass that overrides it must keep the form ``V̇ + f(V)``: the
+        structured Hessian (``HermiteScheme.energy_hessian``) relies on the
+        acceleration being affine in V̇ with identity coefficient.
+
         Args:
             V: body twist ``(..., 6)``.
             Vdot: its time derivative ``(..., 6)``.

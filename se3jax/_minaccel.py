@@ -216,7 +216,7 @@ def min_accel(
     tol: float | None = None,
     certify: bool = True,
     checks: str = "raise",
-    batch_chunk: int | None = 256,
+    batch_chunk: int | None = None,
 ):
     """Minimum-acceleration motion through keyframes (Žefran & Kumar §4).
 
@@ -264,16 +264,18 @@ def min_accel(
             (bit mask, :func:`se3jax.describe_fault`) and
             ``info["input_fault_index"]`` say which members were bad, and those
             are solved as a placeholder problem (finite, ``converged`` False).
-        batch_chunk: under ``jax.vmap``, a batch of more members than this is
-            solved in chunks of at most this many, one chunk after another, so
+        batch_chunk: under ``jax.vmap``, solve a batch of more members than
+            this in chunks of at most this many, one chunk after another, so
             that each chunk iterates until its own slowest member converges
             rather than the whole batch until the slowest of all (static;
-            ``None``: one piece, e.g. on an accelerator where width is cheap).
-            Results do not depend on it beyond rounding.
+            default ``None``: one piece). Worth it on CPU for batches of many
+            hundreds (256 is a good value; see README "Large batches"); it
+            adds about 1.8 s of tracing. Only the innermost vmapped axis is
+            chunked. Results do not depend on it beyond rounding.
 
     Raises:
         ValueError: unknown scheme, solver or checks, bad samples_per_segment,
-            max_iters or tol, a minimising solver asked for an indefinite
+            max_iters, tol or batch_chunk, a minimising solver asked for an indefinite
             metric, or (``checks="raise"``, concrete input) bad keyframes or
             metric values, naming the argument, index and fault.
     """

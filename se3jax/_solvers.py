@@ -2,8 +2,8 @@
 
 A *scheme* (``_hermite.HermiteScheme``, ``_fd.FDScheme``) describes the problem
 as elements, each coupling ``width`` consecutive nodes with ``nvar`` variables
-per node. Element Jacobians (``vmap`` of ``jacfwd``) or Hessians (``vmap`` of
-``hessian``) are assembled into a block-banded matrix: block-tridiagonal for
+per node. Element Jacobians or Hessians (the scheme's structured ones where it
+has them, else ``vmap`` of ``jacfwd`` / ``hessian``) are assembled into a block-banded matrix: block-tridiagonal for
 ``width = 2``, block-pentadiagonal (regrouped into pairs) for ``width = 3``.
 A block-banded Cholesky (or LDLᵀ for Newton at saddles) solves it in O(N);
 no dense N x N matrix exists anywhere on this path.
@@ -139,10 +139,6 @@ def _newton_linearize(p: Problem, state, num_nodes: int, with_hessian: bool = Tr
     E = _edata_len(p)
     dtype = _dtype(p)
 
-    def en(x, loc, h):
-        return p.scheme.element_energy(p.scheme.retract_local(loc, x), h, p.metric)
-
-    z = _zeros_local(p, E, dtype)
     if with_hessian and getattr(p.scheme, "energy_hessian", None) is not None:
         # The scheme's structured Hessian (equal to jax.hessian below, about
         # half the cost).
@@ -151,6 +147,11 @@ def _newton_linearize(p: Problem, state, num_nodes: int, with_hessian: bool = Tr
         )(local, p.h)
         D, Ls, g = _assemble(p, H, gl, num_nodes)
         return jnp.sum(e_val), D, Ls, g
+
+    def en(x, loc, h):
+        return p.scheme.element_energy(p.scheme.retract_local(loc, x), h, p.metric)
+
+    z = _zeros_local(p, E, dtype)
     e_val, gl = jax.vmap(jax.value_and_grad(en))(z, local, p.h)
     gl = gl.reshape(E, -1)
     if with_hessian:

@@ -35,10 +35,22 @@ def test_helper_equals_vmap(B):
     # Nested vmap (the inner level is chunked) and a plain call.
     xx = jnp.stack([x, 2 * x])
     out = jax.vmap(jax.vmap(f, (0, None)), (0, None))(xx, 1.0)
-    np.testing.assert_array_equal(
-        out[1], jax.vmap(jax.vmap(_loop, (0, None)), (0, None))(xx, 1.0)[1]
-    )
+    ref2 = jax.vmap(jax.vmap(_loop, (0, None)), (0, None))(xx, 1.0)
+    np.testing.assert_array_equal(out[0], ref2[0])
+    np.testing.assert_array_equal(out[1], ref2[1])
     np.testing.assert_array_equal(f(x[0], 1.0)[1], _loop(x[0], 1.0)[1])
+
+
+@pytest.mark.parametrize(("B", "k"), [(4, 0), (5, 2), (11, 3), (16, 4)])
+def test_helper_really_chunks(B, k):
+    # Above the chunk size the program is a sequential map over k chunks;
+    # at or below it, a plain vmap (no scan at all).
+    f = in_chunks(_loop, 4)
+    text = str(jax.make_jaxpr(jax.vmap(f, (0, None)))(jnp.ones(B), 1.0))
+    if k:
+        assert f"length={k}" in text
+    else:
+        assert "scan" not in text
 
 
 def test_split_is_least_padding():
@@ -62,6 +74,15 @@ def test_chunked_batch_equals_one_piece():
         return jax.jit(jax.vmap(lambda k: sj.min_accel(k, batch_chunk=chunk)))(kf)
 
     a, b = solve(3), solve(None)
+
+    # The chunked program maps over 3 chunks, one more scan of length 3.
+    def jaxpr(chunk):
+        return str(
+            jax.make_jaxpr(jax.vmap(lambda k: sj.min_accel(k, batch_chunk=chunk)))(kf)
+        )
+
+    # (n = 4 keyframes: the warm start has scans of length 3 of its own.)
+    assert jaxpr(3).count("length=3") > jaxpr(None).count("length=3")
     t = jnp.linspace(0.0, 1.0, 9)
 
     def sample(tr, ts):
