@@ -97,6 +97,13 @@ class HermiteScheme:
         ddxi = 2 * c[2] + 6 * s * c[3]
         return xi, dxi, ddxi
 
+    def _basis(self, h):
+        """``(3, q, 3)``: d(order-k derivative at point q) / d(block j of (Δ, V₀, m₁))."""
+        one = jnp.ones((1,), h.dtype)
+        return jax.jacfwd(
+            lambda c: jnp.stack(self._polys(c[0:1], c[1:2], c[2:3], h))[..., 0]
+        )(jnp.concatenate([one, one, one]))
+
     def _accel(self, delta, V0, V1, h, metric: Metric):
         """Covariant acceleration and exp-map coordinates at the quadrature points.
 
@@ -172,11 +179,7 @@ class HermiteScheme:
 
         M, y = jax.jacfwd(ymap, has_aux=True)(jnp.zeros(24, h.dtype))  # (18, 24)
         xi, dxi, ddxi = self._polys(y[:6], y[6:12], y[12:], h)
-        # basis[k, q, j]: d(order-k derivative at point q) / d(block j of y).
-        one = jnp.ones((1,), h.dtype)
-        basis = jax.jacfwd(
-            lambda c: jnp.stack(self._polys(c[0:1], c[1:2], c[2:3], h))[..., 0]
-        )(jnp.concatenate([one, one, one]))
+        basis = self._basis(h)
 
         def point(a, b, c):
             A = metric.covariant_accel(*twist_and_rate(a, b, c))
@@ -244,10 +247,7 @@ class HermiteScheme:
         y, M = jax.linearize(ymap, x0)
         M = jax.vmap(M, out_axes=1)(jnp.eye(24, dtype=h.dtype))  # (18, 24)
         xi, dxi, ddxi = self._polys(y[:6], y[6:12], y[12:], h)
-        one = jnp.ones((1,), h.dtype)
-        basis = jax.jacfwd(
-            lambda c: jnp.stack(self._polys(c[0:1], c[1:2], c[2:3], h))[..., 0]
-        )(jnp.concatenate([one, one, one]))  # (k, q, j)
+        basis = self._basis(h)  # (k, q, j)
 
         def accel(a, b, c):
             return metric.covariant_accel(*twist_and_rate(a, b, c))
