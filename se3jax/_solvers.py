@@ -6,7 +6,9 @@ per node. Element Jacobians or Hessians (the scheme's structured ones where it
 has them, else ``vmap`` of ``jacfwd`` / ``hessian``) are assembled into a block-banded matrix: block-tridiagonal for
 ``width = 2``, block-pentadiagonal (regrouped into pairs) for ``width = 3``.
 A block-banded Cholesky (or LDLᵀ for Newton at saddles) solves it in O(N);
-no dense N x N matrix exists anywhere on this path.
+no dense N x N matrix exists anywhere on this path. Gauss–Newton corrects
+``JᵀJ`` with secant pairs of its last iterations (L-BFGS with ``(JᵀJ)⁻¹`` as
+the initial inverse), which costs a few dot products and no new derivatives.
 
 Fixed variables (keyframe poses, prescribed end twists) are masked: their rows
 and columns become identity rows with zero right-hand side.
@@ -91,19 +93,49 @@ def _assemble(p: Problem, H: Array, gl: Array, num_nodes: int):
 def _solve(D, Ls, rhs, spd: bool):
     """Solve the banded system; returns (x, ok)."""
     n = D.shape[0]
-    if len(Ls) == 2:
+    if len(Ls) == 2 and not spd:
         D2, L2b = bd.group_pairs(D, Ls[0], Ls[1])
-        r2 = bd.group_rhs(rhs)
-        if spd:
-            x2, ok = bd.block_tridiag_solve_spd(D2, L2b, r2)
-        else:
-            x2 = bd.block_tridiag_solve(D2, L2b, r2)
-            ok = jnp.all(jnp.isfinite(x2))
-        return bd.ungroup(x2, n), ok
+        x2 = bd.block_tridiag_solve(D2, L2b, bd.group_rhs(rhs))
+        return bd.ungroup(x2, n), jnp.all(jnp.isfinite(x2))
     if spd:
-        return bd.block_tridiag_solve_spd(D, Ls[0], rhs)
+        solve, ok = _spd_factor(D, Ls)
+        return solve(rhs), ok
     x = bd.block_tridiag_solve(D, Ls[0], rhs)
     return x, jnp.all(jnp.isfinite(x))
+
+
+def _spd_factor(D, Ls):
+    """Banded Cholesky, once; returns ``(solve, ok)`` for any number of right-hand sides."""
+    n = D.shape[0]
+    if len(Ls) == 2:
+        D2, L2 = bd.group_pairs(D, Ls[0], Ls[1])
+        C, S, ok = bd.block_tridiag_cholesky(D2, L2)
+        return (
+            lambda r: bd.ungroup(
+                bd.block_tridiag_cholesky_solve(C, S, bd.group_rhs(r)), n
+            )
+        ), ok
+    C, S, ok = bd.block_tridiag_cholesky(D, Ls[0])
+    return (lambda r: bd.block_tridiag_cholesky_solve(C, S, r)), ok
+
+
+MEMORY = 5  # secant pairs kept by Gauss–Newton's curvature correction
+
+
+def _secant_direction(psolve, g, S, Y, rho):
+    """``−H⁻¹g`` for the L-BFGS inverse with initial matrix ``(JᵀJ)⁻¹`` (two-loop recursion).
+
+    ``S``, ``Y``: ``(MEMORY, N, b)`` steps and gradient changes, newest first;
+    ``rho``: ``1 / sᵀy``, 0 for an empty slot (which makes it a no-op).
+    """
+    q, a = g, []
+    for i in range(S.shape[0]):  # newest to oldest
+        a.append(rho[i] * jnp.sum(S[i] * q))
+        q = q - a[i] * Y[i]
+    r = psolve(q)
+    for i in reversed(range(S.shape[0])):  # oldest to newest
+        r = r + S[i] * (a[i] - rho[i] * jnp.sum(Y[i] * r))
+    return -r
 
 
 def _gn_linearize(p: Problem, state, num_nodes: int):
@@ -188,6 +220,11 @@ class _Carry(NamedTuple):
     it: Array  # steps taken
     converged: Array
     stalled: Array
+    g: Array  # gradient at the last linearisation (secant pairs)
+    step: Array  # the step taken from there
+    S: Array  # (MEMORY, N, b) secant steps, newest first
+    Y: Array  # (MEMORY, N, b) gradient changes along them
+    rho: Array  # (MEMORY,) 1 / sᵀy, 0 for an empty slot
     D: Array  # banded matrix of the last linearisation (masked)
     Ls: list
     history: Array  # (max_iters + 1,) energy at each linearisation, NaN after
@@ -224,7 +261,33 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
 
     def body(c):
         Eval, D, Ls, g = linearize(c.state)
-        step, ok = _solve(_damp(D, 100 * eps), Ls, -g, spd)
+        if merit_is_grad:
+            step, ok = _solve(_damp(D, 100 * eps), Ls, -g, spd)
+            S, Y, rho = c.S, c.Y, c.rho
+        else:
+            # Gauss–Newton with a curvature correction: JᵀJ misses the
+            # residual's own curvature Σ rᵢ∇²rᵢ, which on large-residual
+            # problems cancels most of JᵀJ along a few directions; there
+            # plain Gauss–Newton converges linearly at rate up to 0.97
+            # (measured: 198 iterations). Secant pairs (step, change of the
+            # gradient) of the last iterations correct JᵀJ along exactly
+            # those directions (L-BFGS with (JᵀJ)⁻¹ as the initial inverse):
+            # 4 iterations on that problem. Where JᵀJ is the Hessian the
+            # pairs agree with it and change nothing.
+            y = g - c.g
+            sy = jnp.sum(c.step * y)
+            # A pair above the energy's rounding, with positive curvature.
+            good = (c.it > 0) & jnp.isfinite(sy) & (sy > 1e2 * eps * jnp.abs(c.E))
+            S = jnp.where(good, jnp.concatenate([c.step[None], c.S[:-1]]), c.S)
+            Y = jnp.where(good, jnp.concatenate([y[None], c.Y[:-1]]), c.Y)
+            rho = jnp.where(
+                good,
+                jnp.concatenate([(1 / jnp.where(good, sy, 1))[None], c.rho[:-1]]),
+                c.rho,
+            )
+            psolve, ok = _spd_factor(_damp(D, 100 * eps), Ls)
+            step = _secant_direction(psolve, g, S, Y, rho)
+            ok = ok & jnp.all(jnp.isfinite(step))
         if merit_is_grad:
             # Indefinite H (saddles): gᵀH⁻¹g can vanish far from a stationary
             # point (planar Klein: g is out of plane, H⁻¹g in plane, so
@@ -232,7 +295,7 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
             # bound |g||H⁻¹g|, which is zero only at a stationary point.
             dec = jnp.sqrt(jnp.sum(g * g) * jnp.sum(step * step))
         else:
-            dec = jnp.abs(jnp.sum(g * step))  # the GN decrement gᵀ(JᵀJ)⁻¹g
+            dec = jnp.abs(jnp.sum(g * step))  # the decrement gᵀH̃⁻¹g
         gnorm = jnp.sqrt(jnp.sum(g * g))
         value = 0.5 * jnp.sum(g * g) if merit_is_grad else Eval
         converged = (dec <= thr) & jnp.isfinite(dec) & jnp.isfinite(Eval)
@@ -282,6 +345,11 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
             c.it + (take & ~converged),
             converged,
             stalled,
+            g,
+            jnp.where(take, alpha * step, 0),
+            S,
+            Y,
+            rho,
             D,
             Ls,
             history,
@@ -304,6 +372,11 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
         jnp.asarray(0, jnp.int32),
         jnp.asarray(False),
         jnp.asarray(False),
+        jnp.zeros((num_nodes, b), dtype),
+        jnp.zeros((num_nodes, b), dtype),
+        jnp.zeros((MEMORY if not merit_is_grad else 0, num_nodes, b), dtype),
+        jnp.zeros((MEMORY if not merit_is_grad else 0, num_nodes, b), dtype),
+        jnp.zeros((MEMORY if not merit_is_grad else 0,), dtype),
         D0,
         Ls0,
         jnp.full((max_iters + 1,), jnp.nan, dtype),
@@ -325,11 +398,14 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
 
 
 def gauss_newton(p: Problem, state0, num_nodes: int, max_iters: int, thr):
-    """Gauss–Newton with a banded Cholesky solve and Armijo backtracking.
+    """Gauss–Newton with a secant curvature correction, a banded solve and Armijo backtracking.
 
-    Never increases the energy: a step is taken only if it decreases the energy
-    (sufficient decrease along the Gauss–Newton direction). Stops when the
-    Gauss–Newton decrement ``gᵀ(JᵀJ)⁻¹g`` falls below ``thr``.
+    The direction is ``−H̃⁻¹g``, ``H̃`` the L-BFGS update of ``JᵀJ`` by the
+    last ``MEMORY`` (step, gradient change) pairs: plain Gauss–Newton where
+    ``JᵀJ`` is the Hessian, and superlinear where the residual's curvature
+    is large. Never increases the energy: a step is taken only if it
+    decreases the energy (sufficient decrease along the direction). Stops
+    when the decrement ``gᵀH̃⁻¹g`` falls below ``thr``.
     """
     lin = lambda s: _gn_linearize(p, s, num_nodes)  # noqa: E731
     return _run(p, state0, num_nodes, max_iters, thr, lin, True, False)

@@ -100,17 +100,14 @@ def test_min_accel_converges_interpolates_and_is_optimal(n, data):
     assert info["energy"] <= e_spline * (1 + 1e-12), (info["energy"], e_spline)
 
 
-@pytest.mark.xfail(
-    strict=True, reason="Gauss–Newton converges linearly here (198 iterations)"
-)
 def test_min_accel_converges_on_a_slow_case():
     # Found by hypothesis in CI (2026-12-15): two equal poses at each end, a
     # rotation near π in between, and an end twist on the final rest interval.
-    # Gauss–Newton takes 908.1 → 906.183231 in one step, then creeps by
+    # Plain Gauss–Newton took 908.1 → 906.183231 in one step, then crept by
     # about 7e-8 per iteration (a large-residual problem, where JᵀJ misses
-    # curvature): converged is False at the default cap of 50 (honestly
-    # reported), True after 198 iterations. Newton on the exact Hessian, or a
-    # switch to it when Gauss–Newton slows, is the fix; until then this fails.
+    # curvature): converged False at the default cap of 50, True after 198
+    # iterations, and even then 1e-4 in pose from the optimum along the flat
+    # directions. The secant correction of JᵀJ converges in 8.
     P = np.tile(np.eye(4), (6, 1, 1))
     P[2, :2, :2] = [[-0.99996948, 0.00781242], [-0.00781242, -0.99996948]]
     P[3, :2, :2] = [[-0.53371189, 0.84566637], [-0.84566637, -0.53371189]]
@@ -122,7 +119,12 @@ def test_min_accel_converges_on_a_slow_case():
     times = np.array([0.0, 1.0, 2.0, 3.5, 3.8125, 4.3125])
     kf = sj.Keyframes(P, times, np.zeros(6), np.array([0, 0, 0, 0, 1, 1.0]))
     tr = sj.min_accel(kf, sj.ParkBrockett(1.0, 1.0), certify=False)
-    assert bool(tr.info["converged"])
+    assert bool(tr.info["converged"]) and int(tr.info["iterations"]) <= 15
+    # At the optimum: Newton on the exact Hessian from there moves nothing.
+    tn = sj.min_accel(kf, sj.ParkBrockett(1.0, 1.0), solver="newton", certify=False)
+    ts = jnp.linspace(kf.times[0], kf.times[-1], 101)
+    np.testing.assert_allclose(tr.pose(ts), tn.pose(ts), atol=1e-7)
+    assert float(tr.info["energy"]) <= float(tn.info["energy"]) * (1 + 1e-12)
 
 
 # -- invariance ------------------------------------------------------------------------
