@@ -238,7 +238,8 @@ def min_accel(
             ``"jaxopt-lm"`` (jaxopt Levenberg–Marquardt, dense Jacobian).
         max_iters: iteration cap (static).
         tol: relative tolerance; the banded solvers stop when the Gauss–Newton
-            decrement ``gᵀ(JᵀJ)⁻¹g`` (the energy still to be gained), or for
+            decrement ``gᵀH̃⁻¹g`` (``H̃`` the secant-corrected ``JᵀJ``; the
+            energy still to be gained), or for
             Newton ``|g||H⁻¹g|``, is below ``tol² + 32 eps`` times the warm start's
             energy under |W| (default tol 1e-9 in float64, 1e-3 in float32).
         certify: compute the inertia of the exact Hessian at the solution

@@ -272,8 +272,8 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
             # (measured: 198 iterations). Secant pairs (step, change of the
             # gradient) of the last iterations correct JᵀJ along exactly
             # those directions (L-BFGS with (JᵀJ)⁻¹ as the initial inverse):
-            # 4 iterations on that problem. Where JᵀJ is the Hessian the
-            # pairs agree with it and change nothing.
+            # 8 iterations on that problem. Where JᵀJ is close to the
+            # Hessian the pairs nearly agree with it and change little.
             y = g - c.g
             sy = jnp.sum(c.step * y)
             # A pair above the energy's rounding, with positive curvature.
@@ -288,6 +288,7 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
             psolve, ok = _spd_factor(_damp(D, 100 * eps), Ls)
             step = _secant_direction(psolve, g, S, Y, rho)
             ok = ok & jnp.all(jnp.isfinite(step))
+            has_pairs = jnp.any(rho > 0)
         if merit_is_grad:
             # Indefinite H (saddles): gᵀH⁻¹g can vanish far from a stationary
             # point (planar Klein: g is out of plane, H⁻¹g in plane, so
@@ -335,7 +336,17 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
             p.scheme.retract(c.state, alpha * step),
             c.state,
         )
-        stalled = ~converged & ~take
+        failed = ~converged & ~take
+        if merit_is_grad:
+            stalled = failed
+        else:
+            # A nearly flat secant pair can make the corrected step useless
+            # (no sufficient decrease in 31 halvings): forget the pairs and
+            # retry from the same point with plain Gauss–Newton before
+            # calling it stalled.
+            stalled = failed & ~has_pairs
+            reset = failed & has_pairs
+            S, Y, rho = (jnp.where(reset, 0, a) for a in (S, Y, rho))
         history = c.history.at[c.it].set(Eval)
         return _Carry(
             new_state,
@@ -401,10 +412,13 @@ def gauss_newton(p: Problem, state0, num_nodes: int, max_iters: int, thr):
     """Gauss–Newton with a secant curvature correction, a banded solve and Armijo backtracking.
 
     The direction is ``−H̃⁻¹g``, ``H̃`` the L-BFGS update of ``JᵀJ`` by the
-    last ``MEMORY`` (step, gradient change) pairs: plain Gauss–Newton where
-    ``JᵀJ`` is the Hessian, and superlinear where the residual's curvature
-    is large. Never increases the energy: a step is taken only if it
-    decreases the energy (sufficient decrease along the direction). Stops
+    last ``MEMORY`` accepted (step, gradient change) pairs: close to plain
+    Gauss–Newton where ``JᵀJ`` is close to the Hessian, and much faster than
+    it where the residual's own curvature is large. If a corrected step finds
+    no sufficient decrease, the pairs are dropped and plain Gauss–Newton is
+    tried from the same point before the run counts as stalled. A step is
+    taken only if it decreases the energy (sufficient decrease along the
+    direction; the polishing step at convergence may add rounding). Stops
     when the decrement ``gᵀH̃⁻¹g`` falls below ``thr``.
     """
     lin = lambda s: _gn_linearize(p, s, num_nodes)  # noqa: E731

@@ -278,3 +278,31 @@ def test_body_at_rest_away_from_the_origin(dtype):
     np.testing.assert_allclose(
         tr.pose(t), np.broadcast_to(T, (21, 4, 4)), atol=tol(dtype, 1e-13, 1e-5)
     )
+
+
+def test_gauss_newton_drops_useless_secant_pairs(monkeypatch):
+    # Should the secant correction ever produce a step without sufficient
+    # decrease (a nearly flat pair), Gauss–Newton forgets its pairs and
+    # retries plain Gauss–Newton instead of reporting a stall. Forced here: any
+    # step computed with pairs in memory is reversed (an ascent direction).
+    from se3jax import _solvers
+
+    plain = _solvers._secant_direction
+
+    def poisoned(psolve, g, S, Y, rho):
+        d = plain(psolve, g, S, Y, rho)
+        return jax.numpy.where(jax.numpy.any(rho > 0), -d, d)
+
+    kf = random_keyframes(11, n=3)
+    jax.clear_caches()  # min_accel's traces are cached: retrace with the patch
+    try:
+        monkeypatch.setattr(_solvers, "_secant_direction", poisoned)
+        tr = solve(kf, samples_per_segment=3)
+        info = jax.tree.map(np.asarray, tr.info)
+    finally:
+        monkeypatch.undo()
+        jax.clear_caches()
+    ref = jax.tree.map(np.asarray, solve(kf, samples_per_segment=3).info)
+    assert info["converged"] and not info["stalled"]
+    assert info["iterations"] >= 2  # the poisoned steps really were tried
+    np.testing.assert_allclose(info["energy"], ref["energy"], rtol=1e-10)
