@@ -2,9 +2,9 @@
 
 Usage: python scripts/benchmark_hotpath.py [--out BENCHMARKS.md] [--quick]
 
-For random spatial keyframe sets (n = 5, end twists, Park–Brockett, float64)
-at B = 1 and 64 and hermite m = 4 (the default) and 16: compile time, run time
-per problem, XLA temporaries of ``jit(vmap(min_accel))``, and the same for
+For random spatial keyframe sets (n = 5, end twists, Park–Brockett) at
+B = 1 and 64, hermite m = 4 (the default) and 16, float64 and float32:
+compile time, run time per problem, XLA temporaries of ``jit(vmap(min_accel))``, and the same for
 ``expmap_spline`` (local chart, fit plus 100 pose evaluations), with their
 ratio (issue 6 asks for ≤ 20x). Then, for one batch, the cost of one
 Gauss–Newton linearisation (structured element Jacobian) against one residual
@@ -37,8 +37,8 @@ from se3jax import _solvers as S  # noqa: E402
 EVALS = 100
 
 
-def batch(B, n):
-    return keyframe_batch(B, n)[0]
+def batch(B, n, dtype=np.float64):
+    return keyframe_batch(B, n, dtype)[0]
 
 
 def measure(fn, args, repeats):
@@ -86,16 +86,29 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="tiny sizes: a smoke test")
     a = ap.parse_args(argv)
     n = 3 if a.quick else 5
-    grid = [(1, 4)] if a.quick else [(1, 4), (64, 4), (1, 16), (64, 16)]
+    f32, f64 = np.float32, np.float64
+    grid = (
+        [(1, 4, f64), (1, 4, f32)]
+        if a.quick
+        else [
+            (1, 4, f64),
+            (64, 4, f64),
+            (1, 16, f64),
+            (64, 16, f64),
+            (1, 4, f32),
+            (64, 4, f32),
+            (64, 16, f32),
+        ]
+    )
     repeats = 2 if a.quick else 5
     rows = []
-    for B, m in grid:
-        kf = batch(B, n)
+    for B, m, dtype in grid:
+        kf = batch(B, n, dtype)
         cm, tm, mm, out = measure(min_accel_fn(m), (kf,), repeats)
         ce, te, _, _ = measure(expmap_fn, (kf,), repeats)
         conv = float(np.mean(np.asarray(out[1])))
         rows.append(
-            f"| {B} | {m} | {cm:.1f} | {1e3 * tm / B:.2f} | {mm:.1f} | {ce:.1f} | "
+            f"| {np.dtype(dtype).name} | {B} | {m} | {cm:.1f} | {1e3 * tm / B:.2f} | {mm:.1f} | {ce:.1f} | "
             f"{1e3 * te / B:.3f} | {tm / te:.0f} | {int(np.max(out[2]))} | {conv:.0%} |"
         )
         print(rows[-1], flush=True)
@@ -130,20 +143,21 @@ def main(argv=None):
         "Command: `python scripts/benchmark_hotpath.py`.",
         "",
         f"Random spatial keyframe sets (n = {n}, end twists), Park–Brockett, "
-        "hermite, Gauss–Newton, certify=False, float64; "
+        "hermite, Gauss–Newton, certify=False, float64 and float32 (each "
+        "with its default tolerance); "
         f"{EVALS} pose evaluations per problem included on both sides. "
         "Run times are medians after compilation; the ratio is min_accel / "
         "expmap_spline from the same process.",
         "",
-        "| B | m | min_accel compile (s) | min_accel per problem (ms) | "
+        "| dtype | B | m | min_accel compile (s) | min_accel per problem (ms) | "
         "XLA temporaries (MiB) | expmap compile (s) | expmap per problem (ms) | "
         "ratio | GN iterations (max) | converged |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
         f"One Gauss–Newton linearisation (structured element Jacobian, assembly "
         f"of the banded normal equations) against one residual evaluation, "
-        f"B = {B}, m = {m}, per problem; each includes the shared set-up "
+        f"B = {B}, m = {m}, float64, per problem; each includes the shared set-up "
         "(warm start, problem data), shown on its own in the first row:",
         "",
         "| computation | compile (s) | per problem (ms) | XLA temporaries (MiB) |",

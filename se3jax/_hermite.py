@@ -28,6 +28,7 @@ from jaxtyping import Array, Float
 from se3jax._expmap import hermite_coeffs
 from se3jax._metrics import Metric
 from se3jax._phi import dexp_inv_apply, rotate, so3_exp_apply, twist_and_rate
+from se3jax._pointjac import point_jacobian
 from se3jax._ragged import num_valid
 from se3jax._se3 import exp, inverse, log
 from se3jax._so3 import skew
@@ -144,13 +145,14 @@ class HermiteScheme:
 
         What Gauss–Newton needs, by the chain rule through the element's
         structure rather than forward mode through everything (24 tangents at
-        every point): x → y = (Δ, V₀, m₁) is an 18 x 24 map per element, from
-        closed forms (``log(exp(−δ₀) T exp(δ₁)) ≈ Δ + Φ(Δ)⁻¹δ₁ − Φ(−Δ)⁻¹δ₀``);
-        y → (ξ, ξ̇, ξ̈) at each point is the Hermite basis (scalars); and the
-        point residual is differentiated in ξ, ξ̇ and ξ̈ separately, so that
-        JAX prunes what each does not touch (ξ̈ enters linearly, ξ̇ without the
-        second derivatives of Φ's coefficients). The rotation ``R₀ exp(δ̂₀)``
-        of the residual adds ``−R₀ ẑ`` in the δ₀ rotation columns.
+        every point): x → y = (Δ, V₀, m₁) is an 18 x 24 map per element with
+        six nonzero 6x6 blocks, from closed forms
+        (``log(exp(−δ₀) T exp(δ₁)) ≈ Δ + Φ(Δ)⁻¹δ₁ − Φ(−Δ)⁻¹δ₀``, and
+        ``m₁ = Φ(Δ)⁻¹V₁``); y → (ξ, ξ̇, ξ̈) at each point is the Hermite basis
+        (scalars); and the point residual's Jacobian in (ξ, ξ̇, ξ̈) is closed
+        form (:func:`se3jax._pointjac.point_jacobian`). The rotation
+        ``R₀ exp(δ̂₀)`` of the residual adds ``−R₀ ẑ`` in the δ₀ rotation
+        columns.
 
         Args:
             local: ``((2, 4, 4), (2, 6))`` poses and twists of nodes k, k+1.
@@ -167,38 +169,23 @@ class HermiteScheme:
         h = d.h
         delta = log(inverse(g[0]) @ g[1])
         R0 = g[0, :3, :3]
-
-        def ymap(x):
-            x = x.reshape(2, 12)
-            dl = delta + dexp_inv_apply(delta, x[1, :6])
-            dl = dl - dexp_inv_apply(-delta, x[0, :6])
-            y = jnp.concatenate(
-                [dl, V[0] + x[0, 6:], dexp_inv_apply(dl, V[1] + x[1, 6:])]
-            )
-            return y, y
-
-        M, y = jax.jacfwd(ymap, has_aux=True)(jnp.zeros(24, h.dtype))  # (18, 24)
-        xi, dxi, ddxi = self._polys(y[:6], y[6:12], y[12:], h)
+        eye = jnp.eye(6, dtype=h.dtype)
+        # x → y: Δ' = Δ + Φ(Δ)⁻¹δ₁ − Φ(−Δ)⁻¹δ₀, V₀' = V₀ + dV₀, m₁' = Φ(Δ')⁻¹(V₁ + dV₁).
+        P1 = dexp_inv_apply(delta, eye).T  # Φ(Δ)⁻¹
+        P0 = dexp_inv_apply(-delta, eye).T  # Φ(−Δ)⁻¹
+        m1, C = jax.linearize(lambda t: dexp_inv_apply(t, V[1]), delta)
+        C = jax.vmap(C, out_axes=1)(eye)  # ∂m₁/∂Δ'
+        xi, dxi, ddxi = self._polys(delta, V[0], m1, h)
         basis = self._basis(h)
-
-        def point(a, b, c):
-            A = metric.covariant_accel(*twist_and_rate(a, b, c))
-            u = U.T @ A
-            z = jnp.stack([so3_exp_apply(a[:3], u[:3]), so3_exp_apply(a[:3], u[3:])])
-            return jnp.concatenate([rotate(R0, z[0]), rotate(R0, z[1])]), z
-
-        def point_jac(a, b, c):
-            r, z = point(a, b, c)
-            Ja = jax.jacfwd(lambda t: point(t, b, c)[0])(a)
-            Jb = jax.jacfwd(lambda t: point(a, t, c)[0])(b)
-            Jc = jax.jacfwd(lambda t: point(a, b, t)[0])(c)
-            return r, z, jnp.stack([Ja, Jb, Jc])  # (3, 6, 6)
-
-        r, z, Jp = jax.vmap(point_jac)(xi, dxi, ddxi)  # (q, 6), (q, 2, 3), (q, 3, 6, 6)
+        r, z, Jp = jax.vmap(lambda a, b, c: point_jacobian(a, b, c, metric, U, R0))(
+            xi, dxi, ddxi
+        )  # (q, 6), (q, 2, 3), (q, 3, 6, 6)
         # (Broadcast products, not einsum: tiny batched dots are slow on CPU.)
         bq = jnp.transpose(basis, (1, 0, 2))[:, :, None, :, None]  # (q, k, 1, j, 1)
-        Jy = jnp.sum(bq * Jp[:, :, :, None, :], 1).reshape(-1, 6, 18)
-        J = jnp.sum(Jy[..., None] * M, -2)
+        Jy = jnp.sum(bq * Jp[:, :, :, None, :], 1).reshape(-1, 18)
+        Jd, Jv, Jm = Jy[:, :6], Jy[:, 6:12], Jy[:, 12:]
+        K = Jd + Jm @ C
+        J = jnp.concatenate([-(K @ P0), Jv, K @ P1, Jm @ P1], 1).reshape(-1, 6, 24)
         # ∂/∂w₀ of R₀(z + w₀ × z) is −R₀ ẑ, for each half of the residual.
         rz = -jnp.sum(R0[:, :, None] * skew(z)[..., None, :, :], -2).reshape(-1, 6, 3)
         J = J.at[:, :, :3].add(rz)

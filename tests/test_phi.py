@@ -99,10 +99,23 @@ def test_twist_and_rate_is_the_body_velocity(theta):
     np.testing.assert_allclose(Vd, (body(1e-4) - body(-1e-4)) / 2e-4, atol=1e-5)
 
 
-@pytest.mark.parametrize("metric", [sj.ParkBrockett(1.0, 2.0), "coupled"])
-def test_structured_jacobian_is_exact(metric):
-    # Gauss–Newton uses HermiteScheme.residual_jacobian; its value and Jacobian
-    # must equal forward mode through the exact retracted residual.
+@pytest.mark.parametrize(
+    ("metric", "step", "dtype"),
+    [
+        (sj.ParkBrockett(1.0, 2.0), "random", jnp.float64),
+        ("coupled", "random", jnp.float64),
+        (sj.ParkBrockett(1.0, 2.0), "near identity", jnp.float64),
+        (sj.ParkBrockett(1.0, 2.0), "near pi", jnp.float64),
+        ("coupled", "near pi", jnp.float64),
+        (sj.ParkBrockett(1.0, 2.0), "random", jnp.float32),
+        (sj.ParkBrockett(1.0, 2.0), "near pi", jnp.float32),
+    ],
+)
+def test_structured_jacobian_is_exact(metric, step, dtype):
+    # Gauss–Newton uses HermiteScheme.residual_jacobian (closed-form point
+    # Jacobians, _pointjac.py); its value and Jacobian must equal forward mode
+    # through the exact retracted residual, also where the element's relative
+    # rotation takes the Taylor branches (near identity) or is close to π.
     from se3jax._hermite import HermiteData, HermiteScheme
     from se3jax._minaccel import residual_factor
 
@@ -110,21 +123,32 @@ def test_structured_jacobian_is_exact(metric):
         rng = np.random.default_rng(2)
         Q, _ = np.linalg.qr(rng.normal(size=(6, 6)))
         metric = sj.LeftInvariant(jnp.asarray(Q @ np.diag(np.arange(1, 7.0)) @ Q.T))
-    U = residual_factor(metric.matrix())
+    U = residual_factor(metric.matrix()).astype(dtype)
     sc = HermiteScheme()
     rng = np.random.default_rng(8)
-    g = jnp.stack([L.exp(jnp.asarray(rng.normal(size=6))) for _ in range(2)])
-    V = jnp.asarray(rng.normal(size=(2, 6)))
-    d = HermiteData(jnp.asarray(0.7))
-    x0 = jnp.zeros((2, 12))
+    g0 = L.exp(jnp.asarray(rng.normal(size=6)))
+    rel = rng.normal(size=6)
+    if step == "near identity":
+        rel = 1e-6 * rel
+    elif step == "near pi":
+        rel[:3] *= (np.pi - 1e-3) / np.linalg.norm(rel[:3])
+    g = jnp.stack([g0, g0 @ L.exp(jnp.asarray(rel))]).astype(dtype)
+    V = jnp.asarray(rng.normal(size=(2, 6)), dtype)
+    d = HermiteData(jnp.asarray(0.7, dtype))
+    x0 = jnp.zeros((2, 12), dtype)
 
     def exact(x):
         return sc.element_residual(sc.retract_local((g, V), x), d, metric, U)
 
     J, r = sc.residual_jacobian((g, V), d, metric, U)
-    np.testing.assert_allclose(r, exact(x0), atol=1e-13)
     Je = jax.jacfwd(exact)(x0).reshape(r.shape[0], 24)
-    np.testing.assert_allclose(J, Je, rtol=1e-10, atol=1e-11)
+    if dtype == jnp.float64:
+        np.testing.assert_allclose(r, exact(x0), atol=1e-13)
+        np.testing.assert_allclose(J, Je, rtol=1e-10, atol=1e-11)
+    else:
+        scale = float(jnp.abs(Je).max())
+        np.testing.assert_allclose(r, exact(x0), atol=1e-5 * float(jnp.abs(r).max()))
+        np.testing.assert_allclose(J, Je, atol=2e-5 * scale)
 
 
 @pytest.mark.parametrize(
