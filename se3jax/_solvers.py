@@ -120,6 +120,8 @@ def _spd_factor(D, Ls):
 
 
 MEMORY = 5  # secant pairs kept by Gauss–Newton's curvature correction
+# A pair is kept only if sᵀy ≤ SECANT_GATE · sᵀJᵀJs (see _run).
+SECANT_GATE = 0.5
 
 
 def _secant_direction(psolve, g, S, Y, rho):
@@ -136,6 +138,14 @@ def _secant_direction(psolve, g, S, Y, rho):
     for i in reversed(range(S.shape[0])):  # oldest to newest
         r = r + S[i] * (a[i] - rho[i] * jnp.sum(Y[i] * r))
     return -r
+
+
+def _band_quadform(D, Ls, x):
+    """``xᵀMx`` for the symmetric block-banded M with diagonal D and sub-diagonals Ls."""
+    q = jnp.sum(x * jnp.einsum("nij,nj->ni", D, x))
+    for k, Lk in enumerate(Ls, 1):  # L_k[i] is block (i + k, i); it appears twice
+        q = q + 2 * jnp.sum(x[k:] * jnp.einsum("nij,nj->ni", Lk, x[:-k]))
+    return q
 
 
 def _gn_linearize(p: Problem, state, num_nodes: int):
@@ -276,8 +286,21 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
             # Hessian the pairs nearly agree with it and change little.
             y = g - c.g
             sy = jnp.sum(c.step * y)
-            # A pair above the energy's rounding, with positive curvature.
-            good = (c.it > 0) & jnp.isfinite(sy) & (sy > 1e2 * eps * jnp.abs(c.E))
+            # A pair above the energy's rounding, with positive curvature, and
+            # only where JᵀJ overestimates the curvature along the step at
+            # least twofold (the failure above: sᵀy/sᵀJᵀJs was 0.02-0.06 on
+            # the slow problem). Where the two agree (0.9-1.8 measured at
+            # m = 512) a pair from a long, nonlinear step only pollutes a
+            # model that is already good: with such pairs Gauss–Newton took
+            # 16 iterations at m = 512 and 44 at m = 1024, against 3 without
+            # (a gate of 0.8 still let m = 1024 take 41).
+            sJs = _band_quadform(D, Ls, c.step)
+            good = (
+                (c.it > 0)
+                & jnp.isfinite(sy)
+                & (sy > 1e2 * eps * jnp.abs(c.E))
+                & (sy <= SECANT_GATE * sJs)
+            )
             S = jnp.where(good, jnp.concatenate([c.step[None], c.S[:-1]]), c.S)
             Y = jnp.where(good, jnp.concatenate([y[None], c.Y[:-1]]), c.Y)
             rho = jnp.where(

@@ -293,10 +293,19 @@ def test_gauss_newton_drops_useless_secant_pairs(monkeypatch):
         d = plain(psolve, g, S, Y, rho)
         return jax.numpy.where(jax.numpy.any(rho > 0), -d, d)
 
+    fired = []
+
+    def poisoned_and_counted(psolve, g, S, Y, rho):
+        jax.debug.callback(lambda on: fired.append(bool(on)), jax.numpy.any(rho > 0))
+        return poisoned(psolve, g, S, Y, rho)
+
     kf = random_keyframes(11, n=3)
     jax.clear_caches()  # min_accel's traces are cached: retrace with the patch
     try:
-        monkeypatch.setattr(_solvers, "_secant_direction", poisoned)
+        monkeypatch.setattr(_solvers, "_secant_direction", poisoned_and_counted)
+        # Keep every positive pair (the gate would keep none on this easy
+        # problem, and then there would be nothing to poison).
+        monkeypatch.setattr(_solvers, "SECANT_GATE", 1e30)
         tr = solve(kf, samples_per_segment=3)
         info = jax.tree.map(np.asarray, tr.info)
     finally:
@@ -304,5 +313,15 @@ def test_gauss_newton_drops_useless_secant_pairs(monkeypatch):
         jax.clear_caches()
     ref = jax.tree.map(np.asarray, solve(kf, samples_per_segment=3).info)
     assert info["converged"] and not info["stalled"]
-    assert info["iterations"] >= 2  # the poisoned steps really were tried
+    assert any(fired)  # steps with pairs in memory really were computed
     np.testing.assert_allclose(info["energy"], ref["energy"], rtol=1e-10)
+
+
+def test_gauss_newton_stays_fast_on_fine_meshes():
+    # Secant pairs from long steps, where JᵀJ already models the curvature
+    # well, polluted Gauss–Newton's model on fine meshes: 16 iterations at
+    # m = 512 (44 at m = 1024) where plain Gauss–Newton needs 3. They are now
+    # kept only where JᵀJ overestimates the curvature along the step.
+    tr = solve(random_keyframes(11, n=4), samples_per_segment=512)
+    assert bool(tr.info["converged"])
+    assert int(tr.info["iterations"]) <= 4
