@@ -7,8 +7,9 @@ has them, else ``vmap`` of ``jacfwd`` / ``hessian``) are assembled into a block-
 ``width = 2``, block-pentadiagonal (regrouped into pairs) for ``width = 3``.
 A block-banded Cholesky (or LDLᵀ for Newton at saddles) solves it in O(N);
 no dense N x N matrix exists anywhere on this path. Gauss–Newton corrects
-``JᵀJ`` with secant pairs of its last iterations (L-BFGS with ``(JᵀJ)⁻¹`` as
-the initial inverse), which costs a few dot products and no new derivatives.
+``JᵀJ`` with secant pairs of its last iterations where ``JᵀJ`` overestimates
+the curvature (L-BFGS with ``(JᵀJ)⁻¹`` as the initial inverse), which costs a
+few dot products and no new derivatives.
 
 Fixed variables (keyframe poses, prescribed end twists) are masked: their rows
 and columns become identity rows with zero right-hand side.
@@ -435,9 +436,11 @@ def gauss_newton(p: Problem, state0, num_nodes: int, max_iters: int, thr):
     """Gauss–Newton with a secant curvature correction, a banded solve and Armijo backtracking.
 
     The direction is ``−H̃⁻¹g``, ``H̃`` the L-BFGS update of ``JᵀJ`` by the
-    last ``MEMORY`` accepted (step, gradient change) pairs: close to plain
-    Gauss–Newton where ``JᵀJ`` is close to the Hessian, and much faster than
-    it where the residual's own curvature is large. If a corrected step finds
+    last ``MEMORY`` accepted (step, gradient change) pairs, a pair accepted
+    only where ``JᵀJ`` overestimates the curvature along its step at least
+    twofold (``SECANT_GATE``): plain Gauss–Newton where ``JᵀJ`` models the
+    Hessian well, and much faster than it where the residual's own curvature
+    cancels much of ``JᵀJ``. If a corrected step finds
     no sufficient decrease, the pairs are dropped and plain Gauss–Newton is
     tried from the same point before the run counts as stalled. A step is
     taken only if it decreases the energy (sufficient decrease along the
