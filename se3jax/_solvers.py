@@ -284,7 +284,7 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
             # gradient) of the last iterations correct JᵀJ along exactly
             # those directions (L-BFGS with (JᵀJ)⁻¹ as the initial inverse):
             # 8 iterations on that problem. Where JᵀJ is close to the
-            # Hessian the pairs nearly agree with it and change little.
+            # Hessian the pairs would nearly agree with it (and are gated out).
             y = g - c.g
             sy = jnp.sum(c.step * y)
             # A pair above the energy's rounding, with positive curvature, and
