@@ -60,8 +60,10 @@ class Metric(eqx.Module):
         """Covariant acceleration ``V̇ − W⁻¹ ad_Vᵀ W V`` in body coordinates.
 
         A subclass that overrides it must keep the form ``V̇ + f(V)``: the
-        structured Hessian (``HermiteScheme.energy_hessian``) relies on the
-        acceleration being affine in V̇ with identity coefficient.
+        structured Hessian (``HermiteScheme.energy_hessian``) and Gauss–Newton's
+        closed-form point Jacobian (``se3jax._pointjac``) rely on the
+        acceleration being affine in V̇ with identity coefficient (otherwise
+        Gauss–Newton's gradient, and so its solution, would be wrong).
 
         Args:
             V: body twist ``(..., 6)``.

@@ -105,6 +105,7 @@ def test_twist_and_rate_is_the_body_velocity(theta):
         (sj.ParkBrockett(1.0, 2.0), "random", jnp.float64),
         ("coupled", "random", jnp.float64),
         (sj.ParkBrockett(1.0, 2.0), "near identity", jnp.float64),
+        (sj.ParkBrockett(1.0, 2.0), "rest", jnp.float64),
         (sj.ParkBrockett(1.0, 2.0), "near pi", jnp.float64),
         ("coupled", "near pi", jnp.float64),
         (sj.ParkBrockett(1.0, 2.0), "random", jnp.float32),
@@ -128,12 +129,14 @@ def test_structured_jacobian_is_exact(metric, step, dtype):
     rng = np.random.default_rng(8)
     g0 = L.exp(jnp.asarray(rng.normal(size=6)))
     rel = rng.normal(size=6)
-    if step == "near identity":
+    if step in ("near identity", "rest"):
         rel = 1e-6 * rel
     elif step == "near pi":
         rel[:3] *= (np.pi - 1e-3) / np.linalg.norm(rel[:3])
     g = jnp.stack([g0, g0 @ L.exp(jnp.asarray(rel))]).astype(dtype)
     V = jnp.asarray(rng.normal(size=(2, 6)), dtype)
+    if step == "rest":  # ξ small at every quadrature point: the Taylor branches
+        V = 1e-6 * V
     d = HermiteData(jnp.asarray(0.7, dtype))
     x0 = jnp.zeros((2, 12), dtype)
 
