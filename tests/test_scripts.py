@@ -30,6 +30,7 @@ def test_hotpath_benchmark_writes_its_section(tmp_path):
     load("benchmark_hotpath").main(["--quick", "--out", str(out)])
     text = out.read_text()
     assert "## Gauss–Newton hot path" in text and "Machine:" in text
-    rows = [r for r in text.splitlines() if r.startswith("| 1 | 4 |")]
-    assert len(rows) == 1 and rows[0].endswith("| 100% |")
+    for dtype in ("float64", "float32"):
+        rows = [r for r in text.splitlines() if r.startswith(f"| {dtype} | 1 | 4 |")]
+        assert len(rows) == 1 and rows[0].endswith("| 100% |")
     assert "| linearisation |" in text
