@@ -121,8 +121,9 @@ def _spd_factor(D, Ls):
 
 
 MEMORY = 5  # secant pairs kept by Gauss–Newton's curvature correction
-# A pair is kept only if sᵀy ≤ SECANT_GATE · sᵀJᵀJs (see _run).
-SECANT_GATE = 0.5
+# A pair is kept only if sᵀy ≤ SECANT_GATE · sᵀJᵀJs, and never the first
+# step's (see _run).
+SECANT_GATE = 1.0
 
 
 def _secant_direction(psolve, g, S, Y, rho):
@@ -287,17 +288,19 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
             # Hessian the pairs would nearly agree with it (and are gated out).
             y = g - c.g
             sy = jnp.sum(c.step * y)
-            # A pair above the energy's rounding, with positive curvature, and
-            # only where JᵀJ overestimates the curvature along the step at
-            # least twofold (the failure above: sᵀy/sᵀJᵀJs was 0.02-0.06 on
-            # the slow problem). Where the two agree (0.9-1.8 measured at
-            # m = 512) a pair from a long, nonlinear step only pollutes a
-            # model that is already good: with such pairs Gauss–Newton took
-            # 16 iterations at m = 512 and 44 at m = 1024, against 3 without
-            # (a gate of 0.8 still let m = 1024 take 41).
+            # A pair above the energy's rounding, with positive curvature,
+            # where JᵀJ overestimates the curvature along the step (on the
+            # slow problem sᵀy/sᵀJᵀJs was 0.02-0.06), and never the pair of
+            # the first step: that step, out of the warm start, is long, and
+            # its pair averages the curvature over a nonlinear stretch. On
+            # fine meshes, where JᵀJ is already a good model, that one pair
+            # cost 16 iterations at m = 512 and 44 at m = 1024 against 3
+            # without it. (Gating on the ratio alone, at ½, also stopped it,
+            # but threw away the later pairs that save ordinary m = 4
+            # problems an iteration: 4.52/6 mean/max against 4.19/5.)
             sJs = _band_quadform(D, Ls, c.step)
             good = (
-                (c.it > 0)
+                (c.it > 1)
                 & jnp.isfinite(sy)
                 & (sy > 1e2 * eps * jnp.abs(c.E))
                 & (sy <= SECANT_GATE * sJs)
@@ -437,10 +440,11 @@ def gauss_newton(p: Problem, state0, num_nodes: int, max_iters: int, thr):
 
     The direction is ``−H̃⁻¹g``, ``H̃`` the L-BFGS update of ``JᵀJ`` by the
     last ``MEMORY`` accepted (step, gradient change) pairs, a pair accepted
-    only where ``JᵀJ`` overestimates the curvature along its step at least
-    twofold (``SECANT_GATE``): plain Gauss–Newton where ``JᵀJ`` models the
-    Hessian well, and much faster than it where the residual's own curvature
-    cancels much of ``JᵀJ``. If a corrected step finds
+    only where ``JᵀJ`` overestimates the curvature along its step
+    (``SECANT_GATE``) and never the first step's (long, out of the warm
+    start): close to plain Gauss–Newton where ``JᵀJ`` models the Hessian
+    well, and much faster than it where the residual's own curvature cancels
+    much of ``JᵀJ``. If a corrected step finds
     no sufficient decrease, the pairs are dropped and plain Gauss–Newton is
     tried from the same point before the run counts as stalled. A step is
     taken only if it decreases the energy (sufficient decrease along the
