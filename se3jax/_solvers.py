@@ -285,7 +285,7 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
             # gradient) of the last iterations correct JᵀJ along exactly
             # those directions (L-BFGS with (JᵀJ)⁻¹ as the initial inverse):
             # 8 iterations on that problem. Where JᵀJ is close to the
-            # Hessian the pairs would nearly agree with it (and are gated out).
+            # Hessian the pairs nearly agree with it and change little.
             y = g - c.g
             sy = jnp.sum(c.step * y)
             # A pair above the energy's rounding, with positive curvature,
@@ -293,11 +293,12 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
             # slow problem sᵀy/sᵀJᵀJs was 0.02-0.06), and never the pair of
             # the first step: that step, out of the warm start, is long, and
             # its pair averages the curvature over a nonlinear stretch. On
-            # fine meshes, where JᵀJ is already a good model, that one pair
-            # cost 16 iterations at m = 512 and 44 at m = 1024 against 3
-            # without it. (Gating on the ratio alone, at ½, also stopped it,
-            # but threw away the later pairs that save ordinary m = 4
-            # problems an iteration: 4.52/6 mean/max against 4.19/5.)
+            # fine meshes, where JᵀJ is already a good model, keeping every
+            # pair cost 16 iterations at m = 512 and 44 at m = 1024 (3 for
+            # plain Gauss–Newton); the ratio gate alone at 1 still 10 and 50,
+            # without the first pair 3 and 4. (The ratio gate alone at ½ also
+            # fixed them, but threw away the later pairs that save ordinary
+            # m = 4 problems an iteration: 4.52/6 mean/max against 4.19/5.)
             sJs = _band_quadform(D, Ls, c.step)
             good = (
                 (c.it > 1)

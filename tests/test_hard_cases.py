@@ -303,8 +303,9 @@ def test_gauss_newton_drops_useless_secant_pairs(monkeypatch):
     jax.clear_caches()  # min_accel's traces are cached: retrace with the patch
     try:
         monkeypatch.setattr(_solvers, "_secant_direction", poisoned_and_counted)
-        # Keep every positive pair (the gate would keep none on this easy
-        # problem, and then there would be nothing to poison).
+        # Keep every positive pair after the first step (the ratio gate may
+        # keep none on this easy problem, and then there would be nothing to
+        # poison; `fired` below checks that something was).
         monkeypatch.setattr(_solvers, "SECANT_GATE", 1e30)
         tr = solve(kf, samples_per_segment=3)
         info = jax.tree.map(np.asarray, tr.info)
