@@ -5,7 +5,8 @@ node k to k+1 (length h) the curve is ``g_k exp(ξ(s))``, ξ the cubic Hermite
 polynomial with ``ξ(0) = 0``, ``ξ̇(0) = V_k``, ``ξ(h) = Δ = log(g_k⁻¹g_{k+1})``
 and ``ξ̇(h) = Φ(Δ)⁻¹V_{k+1}``, so the body twist is exactly ``V_k`` and
 ``V_{k+1}`` at the ends: the curve is C¹ and *is* the continuous trajectory.
-The energy of the step is Gauss–Legendre quadrature of ``⟨A, A⟩_W``.
+The energy of the step is 3-point Gauss–Legendre quadrature of ``⟨A, A⟩_W``
+(``QUAD_POINTS``).
 
 For Gauss–Newton the residual at each quadrature point is
 ``√(w h/2) · blockdiag(R, R) · Uᵀ A`` (``W = U Uᵀ``, R the rotation of the
@@ -36,7 +37,17 @@ from se3jax._trajectory import Trajectory
 
 __all__ = ["HermiteScheme"]
 
-QUAD_POINTS = 4
+# Gauss–Legendre points per step. Three integrate degree 5 exactly, so the
+# energy's quadrature error is O(h⁶) against the elements' O(h⁴) pose error
+# (paper's example: discrete against continuous energy 1.1e-5 relative at
+# m = 4, 1.2e-7 at m = 8; 64 random n = 5 sets at m = 4: pose error against
+# a tight reference 1.645e-2 with three points, 1.647e-2 with four), and the
+# linearisation, which is per point, costs a quarter less than with four.
+# Two are not enough (measured): they under-integrate the acceleration's
+# nonlinear terms, and Gauss–Newton drove a two-point energy 11% below the
+# four-point optimum (with 12 residuals per step, as many as a node's free
+# variables; three give 18).
+QUAD_POINTS = 3
 
 
 class HermiteData(NamedTuple):

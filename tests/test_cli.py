@@ -255,11 +255,12 @@ def test_min_accel_matches_library(tmp_path):
         np.testing.assert_allclose(z["set0/poses"], traj.pose(t), atol=1e-7)
         np.testing.assert_allclose(z["set0/twists"], traj.twist(t), atol=1e-6)
         # The reported energy is the continuous trajectory's (16-point quadrature),
-        # the solver's its discrete energy (4 points per step).
+        # the solver's its discrete energy (3 points per step, O(h⁶): 6.8e-6
+        # relative here at m = 4).
         np.testing.assert_allclose(
             z["set0/energy"], traj.energy(sj.ParkBrockett()), rtol=1e-8
         )
-        np.testing.assert_allclose(z["set0/energy"], traj.info["energy"], rtol=1e-6)
+        np.testing.assert_allclose(z["set0/energy"], traj.info["energy"], rtol=3e-5)
         assert bool(z["set0/converged"])
         assert int(z["set0/iterations"]) >= 1
 

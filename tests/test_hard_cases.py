@@ -284,14 +284,19 @@ def test_gauss_newton_drops_useless_secant_pairs(monkeypatch):
     # Should the secant correction ever produce a step without sufficient
     # decrease (a nearly flat pair), Gauss–Newton forgets its pairs and
     # retries plain Gauss–Newton instead of reporting a stall. Forced here: any
-    # step computed with pairs in memory is reversed (an ascent direction).
+    # step computed with pairs in memory is reversed (an ascent direction) and
+    # made 1e8 times longer. (Reversed alone, near the optimum 31 halvings
+    # shrink it until the energy does not change at all and the rounding of
+    # the Armijo test accepts it: a step that costs an iteration and moves
+    # nothing, every iteration to the cap, with 3-point quadrature. Longer, its
+    # shortest trial is still 5% of the step, and raises the energy visibly.)
     from se3jax import _solvers
 
     plain = _solvers._secant_direction
 
     def poisoned(psolve, g, S, Y, rho):
         d = plain(psolve, g, S, Y, rho)
-        return jax.numpy.where(jax.numpy.any(rho > 0), -d, d)
+        return jax.numpy.where(jax.numpy.any(rho > 0), -1e8 * d, d)
 
     fired = []
 
