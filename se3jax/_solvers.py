@@ -369,7 +369,7 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
             stalled = failed
         else:
             # A nearly flat secant pair can make the corrected step useless
-            # (no sufficient decrease in 31 halvings): forget the pairs and
+            # (no sufficient decrease in 31 trials): forget the pairs and
             # retry from the same point with plain Gauss–Newton before
             # calling it stalled.
             stalled = failed & ~has_pairs

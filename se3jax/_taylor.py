@@ -25,7 +25,7 @@ order are a few multiply-adds of other members instead of JAX differentiating
 both branches, the double ``where`` and the trigonometry. That matters because
 the solver's linearisation differentiates Φ's coefficients twice at every
 quadrature point and the exact Hessian three times: measured (n = 5, default
-m, one problem), the element Jacobians of a Gauss–Newton linearisation run in
+m, one problem, four quadrature points per step), the element Jacobians of a Gauss–Newton linearisation run in
 1.1–1.6 ms instead of 2.2 and the exact Hessian in 7.3–7.7 ms instead of 13.6,
 and third derivatives are accurate to 5e-12 where autodiff of the direct
 formulas lost 1.5e-3 near the switch (float32: 2e-5 against 170%).

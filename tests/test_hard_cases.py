@@ -285,11 +285,13 @@ def test_gauss_newton_drops_useless_secant_pairs(monkeypatch):
     # decrease (a nearly flat pair), Gauss–Newton forgets its pairs and
     # retries plain Gauss–Newton instead of reporting a stall. Forced here: any
     # step computed with pairs in memory is reversed (an ascent direction) and
-    # made 1e8 times longer. (Reversed alone, near the optimum 31 halvings
-    # shrink it until the energy does not change at all and the rounding of
-    # the Armijo test accepts it: a step that costs an iteration and moves
-    # nothing, every iteration to the cap, with 3-point quadrature. Longer, its
-    # shortest trial is still 5% of the step, and raises the energy visibly.)
+    # made 1e8 times longer. (Reversed alone, near the optimum 30 halvings
+    # (31 trials) shrink it until the energy does not change at all and the
+    # rounding of the Armijo test accepts it: a step that costs an iteration
+    # and moves nothing, every iteration to the cap, with 3-point quadrature.
+    # Longer, its shortest trial is still 9% of the step and raises the energy
+    # visibly; its decrement |gᵀstep| is 1e8 times larger too, so a poisoned
+    # iteration cannot pass the convergence test either.)
     from se3jax import _solvers
 
     plain = _solvers._secant_direction

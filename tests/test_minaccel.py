@@ -160,7 +160,7 @@ def test_trajectory_is_consistent_with_the_solve():
     np.testing.assert_allclose(tr.twist(ts), V_fd, atol=1e-5)
     # Energy of the continuous curve = discrete energy up to the quadrature
     # error: 3-point Gauss–Legendre per step, O(h⁶) (measured 1.1e-5 relative
-    # at m = 4, 1.2e-7 at m = 8; the pose error is O(h⁴), 6.9e-4 at m = 4).
+    # at m = 4, 1.2e-7 at m = 8; the pose error is O(h⁴), 7.1e-3 at m = 4).
     np.testing.assert_allclose(tr.energy(sj.ParkBrockett()), info["energy"], rtol=3e-5)
     assert float(info["energy"]) <= float(info["warm_start_energy"])
 
