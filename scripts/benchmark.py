@@ -54,6 +54,7 @@ import se3jax as sj  # noqa: E402
 
 EVALS = 100  # pose evaluations per problem
 ERR_MEMBERS = 4  # batch members checked against the reference
+METRIC_REF_ITERS = 500  # iteration cap of the m = 32 references in case 4
 
 
 @functools.cache
@@ -80,7 +81,9 @@ def expmap_fn(kf):
     return sj.expmap_spline(kf, chart="local").pose(sample_times(kf)), jnp.asarray(True)
 
 
-def min_accel_fn(scheme="hermite", m=None, solver=None, metric=None, certify=False):
+def min_accel_fn(
+    scheme="hermite", m=None, solver=None, metric=None, certify=False, max_iters=None
+):
     def fn(kf):
         tr = sj.min_accel(
             kf,
@@ -89,6 +92,7 @@ def min_accel_fn(scheme="hermite", m=None, solver=None, metric=None, certify=Fal
             samples_per_segment=m,
             solver=solver,
             certify=certify,
+            max_iters=max_iters,
         )
         return tr.pose(sample_times(kf)), tr.info["converged"]
 
@@ -313,19 +317,32 @@ def coupled_metric():
 def case_metrics(quick, repeats):
     rows = []
     n = 3 if quick else 5
-    for label, metric, solver in (
-        ("Klein, newton", sj.Klein(), "newton"),
-        ("coupled LeftInvariant, gauss-newton", coupled_metric(), "gauss-newton"),
-        ("ParkBrockett, gauss-newton", sj.ParkBrockett(), "gauss-newton"),
+    for label, metric, solver, cap in (
+        ("Klein, newton", sj.Klein(), "newton", None),
+        ("coupled LeftInvariant, gauss-newton", coupled_metric(), "gauss-newton", None),
+        (
+            "coupled LeftInvariant, gauss-newton, max_iters 200",
+            coupled_metric(),
+            "gauss-newton",
+            200,
+        ),
+        ("ParkBrockett, gauss-newton", sj.ParkBrockett(), "gauss-newton", None),
     ):
-        fn = min_accel_fn(metric=metric, solver=solver)
-        fine = min_accel_fn(m=32, metric=metric, solver=solver)
+        fn = min_accel_fn(metric=metric, solver=solver, max_iters=cap)
+        # The coupled W is Gauss–Newton's slow (large-residual) case: the
+        # reference gets iterations enough to converge.
+        fine = min_accel_fn(
+            m=32, metric=metric, solver=solver, max_iters=METRIC_REF_ITERS
+        )
         for B in (1, 8) if quick else (1, 64):
             kf, _ = keyframe_batch(B, n, seed=500)
             c_s, r_s, out, _ = measure(fn, kf, repeats)
             k = min(B, ERR_MEMBERS)
             sub = jax.tree.map(lambda x, k=k: x[:k], kf)
-            ref = np.asarray(jax.jit(jax.vmap(fine))(sub)[0])
+            ref, ref_ok = jax.jit(jax.vmap(fine))(sub)
+            ref = np.asarray(ref)
+            if not np.all(np.asarray(ref_ok)):
+                print(f"warning: {label}: the m = 32 reference did not converge")
             err = max(
                 pose_error(np.asarray(out[0])[i], ref[i]) for i in range(ref.shape[0])
             )
@@ -339,7 +356,7 @@ def case_metrics(quick, repeats):
                     run_s=r_s,
                     per_s=B / r_s,
                     err=err,
-                    converged=bool(np.all(np.asarray(out[1]))),
+                    converged=f"{int(np.sum(np.asarray(out[1])))}/{B}",
                 )
             )
             print(rows[-1], flush=True)
@@ -503,7 +520,9 @@ def main(argv=None):
         rows = case_metrics(args.quick, repeats)
         lines = [
             "Spatial problems (n = 5, end twists), hermite m = 4, float64. Error: max "
-            "pose error against the same solver at m = 32 (first members).",
+            f"pose error against the same solver at m = 32 (first {ERR_MEMBERS} "
+            f"members; iteration cap {METRIC_REF_ITERS}). Converged: members that "
+            "passed the stopping test within the iteration cap (default 50).",
             "",
             *fmt_rows(rows),
         ]

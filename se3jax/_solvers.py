@@ -121,9 +121,6 @@ def _spd_factor(D, Ls):
 
 
 MEMORY = 5  # secant pairs kept by Gauss–Newton's curvature correction
-# A pair is kept only if sᵀy ≤ SECANT_GATE · sᵀJᵀJs, and never the first
-# step's (see _run).
-SECANT_GATE = 1.0
 
 
 def _secant_direction(psolve, g, S, Y, rho):
@@ -140,14 +137,6 @@ def _secant_direction(psolve, g, S, Y, rho):
     for i in reversed(range(S.shape[0])):  # oldest to newest
         r = r + S[i] * (a[i] - rho[i] * jnp.sum(Y[i] * r))
     return -r
-
-
-def _band_quadform(D, Ls, x):
-    """``xᵀMx`` for the symmetric block-banded M with diagonal D and sub-diagonals Ls."""
-    q = jnp.sum(x * jnp.einsum("nij,nj->ni", D, x))
-    for k, Lk in enumerate(Ls, 1):  # L_k[i] is block (i + k, i); it appears twice
-        q = q + 2 * jnp.sum(x[k:] * jnp.einsum("nij,nj->ni", Lk, x[:-k]))
-    return q
 
 
 def _gn_linearize(p: Problem, state, num_nodes: int):
@@ -289,23 +278,19 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
             y = g - c.g
             sy = jnp.sum(c.step * y)
             # A pair above the energy's rounding, with positive curvature,
-            # where JᵀJ overestimates the curvature along the step (on the
-            # slow problem sᵀy/sᵀJᵀJs was 0.02-0.06), and never the pair of
-            # the first step: that step, out of the warm start, is long, and
-            # its pair averages the curvature over a nonlinear stretch. On
-            # fine meshes, where JᵀJ is already a good model, keeping every
-            # pair cost 16 iterations at m = 512 and 44 at m = 1024 (3 for
-            # plain Gauss–Newton); the ratio gate alone at 1 still 10 and 50,
-            # without the first pair 3 and 4. (The ratio gate alone at ½ also
-            # fixed them, but threw away the later pairs that save ordinary
-            # m = 4 problems an iteration: 4.52/6 mean/max against 4.19/5.)
-            sJs = _band_quadform(D, Ls, c.step)
-            good = (
-                (c.it > 1)
-                & jnp.isfinite(sy)
-                & (sy > 1e2 * eps * jnp.abs(c.E))
-                & (sy <= SECANT_GATE * sJs)
-            )
+            # and never the pair of the first step: that step, out of the
+            # warm start, is long, and its pair averages the curvature over a
+            # nonlinear stretch. On fine meshes, where JᵀJ is already a good
+            # model, keeping every pair cost 16 iterations at m = 512 and 44
+            # at m = 1024 (3 for plain Gauss–Newton); without the first pair
+            # 3 and 4. (A second gate, keeping a pair only where JᵀJ
+            # overestimates the curvature along its step, sᵀy ≤ sᵀJᵀJs, changed
+            # no iteration count on ParkBrockett problems or fine meshes, but
+            # with a coupled LeftInvariant W, where the residual's curvature
+            # adds to JᵀJ as often as it cancels it, it threw away the pairs
+            # that matter: 17 of 64 random n = 5 sets unconverged at the cap of
+            # 50, against a mean of 29 iterations and 5 over 50 without it.)
+            good = (c.it > 1) & jnp.isfinite(sy) & (sy > 1e2 * eps * jnp.abs(c.E))
             S = jnp.where(good, jnp.concatenate([c.step[None], c.S[:-1]]), c.S)
             Y = jnp.where(good, jnp.concatenate([y[None], c.Y[:-1]]), c.Y)
             rho = jnp.where(
@@ -331,7 +316,14 @@ def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
         # Armijo backtracking on the energy (GN) or on ½|g|² (Newton); the
         # GN slope used is half the energy's, which only makes the test laxer.
         slope = -2 * value if merit_is_grad else -dec
-        armijo = lambda a, v: v <= value + 1e-4 * a * slope  # noqa: E731
+        # Strictly below `value` as well: near the optimum a trial so short
+        # that the merit does not change at all passed `v <= value + 1e-4·a·slope`
+        # once that right-hand side rounded to `value`, and the step was taken,
+        # counted and moved nothing, every iteration to the cap, without
+        # resetting the secant pairs or reporting a stall. (For Gauss–Newton,
+        # short of the stopping test the predicted decrease is above 16 eps
+        # of the warm start's energy, so a real step lowers it.)
+        armijo = lambda a, v: (v <= value + 1e-4 * a * slope) & (v < value)  # noqa: E731
 
         # The first pass evaluates the full step (a = 1); a single merit call
         # in the loop body keeps one copy of it in the compiled program.
@@ -441,9 +433,8 @@ def gauss_newton(p: Problem, state0, num_nodes: int, max_iters: int, thr):
 
     The direction is ``−H̃⁻¹g``, ``H̃`` the L-BFGS update of ``JᵀJ`` by the
     last ``MEMORY`` accepted (step, gradient change) pairs, a pair accepted
-    only where ``JᵀJ`` overestimates the curvature along its step
-    (``SECANT_GATE``) and never the first step's (long, out of the warm
-    start): close to plain Gauss–Newton where ``JᵀJ`` models the Hessian
+    where its curvature ``sᵀy`` is positive, and never the first step's
+    (long, out of the warm start): close to plain Gauss–Newton where ``JᵀJ`` models the Hessian
     well, and much faster than it where the residual's own curvature cancels
     much of ``JᵀJ``. If a corrected step finds
     no sufficient decrease, the pairs are dropped and plain Gauss–Newton is

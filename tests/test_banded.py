@@ -290,25 +290,3 @@ def test_shape_validation():
     # Validation happens at trace time under jit too.
     with pytest.raises(ValueError, match="L must have shape"):
         jax.jit(block_tridiag_inertia)(D, jnp.zeros((3, 6, 6)))
-
-
-@pytest.mark.parametrize("width", [2, 3])
-def test_band_quadform_matches_dense(width):
-    # Gauss–Newton's secant gate compares sᵀy with sᵀJᵀJs through this form.
-    from se3jax._solvers import _band_quadform
-
-    rng = np.random.default_rng(width)
-    n, b = 7, 4
-    D = rng.normal(size=(n, b, b))
-    D = D + np.swapaxes(D, 1, 2)
-    Ls = [rng.normal(size=(n - k, b, b)) for k in range(1, width)]
-    M = np.zeros((n * b, n * b))
-    for i in range(n):
-        M[i * b : (i + 1) * b, i * b : (i + 1) * b] = D[i]
-    for k, L in enumerate(Ls, 1):
-        for i in range(n - k):
-            M[(i + k) * b : (i + k + 1) * b, i * b : (i + 1) * b] = L[i]
-            M[i * b : (i + 1) * b, (i + k) * b : (i + k + 1) * b] = L[i].T
-    x = rng.normal(size=(n, b))
-    got = _band_quadform(jnp.asarray(D), [jnp.asarray(L) for L in Ls], jnp.asarray(x))
-    np.testing.assert_allclose(got, x.reshape(-1) @ M @ x.reshape(-1), rtol=1e-12)

@@ -280,25 +280,27 @@ def test_body_at_rest_away_from_the_origin(dtype):
     )
 
 
-def test_gauss_newton_drops_useless_secant_pairs(monkeypatch):
+@pytest.mark.parametrize("scale", [1.0, 1e8])
+def test_gauss_newton_drops_useless_secant_pairs(monkeypatch, scale):
     # Should the secant correction ever produce a step without sufficient
     # decrease (a nearly flat pair), Gauss–Newton forgets its pairs and
     # retries plain Gauss–Newton instead of reporting a stall. Forced here: any
-    # step computed with pairs in memory is reversed (an ascent direction) and
-    # made 1e8 times longer. (Reversed alone, near the optimum 30 halvings
-    # (31 trials) shrink it until the energy does not change at all and the
-    # rounding of the Armijo test accepts it: a step that costs an iteration
-    # and moves nothing, every iteration to the cap, with 3-point quadrature.
-    # Longer, its shortest trial is still 9% of the step and raises the energy
-    # visibly; its decrement |gᵀstep| is 1e8 times larger too, so a poisoned
-    # iteration cannot pass the convergence test either.)
+    # step computed with pairs in memory is reversed (an ascent direction),
+    # and, with scale 1e8, made 1e8 times longer: its shortest trial is then
+    # still 9% of the step and raises the energy visibly. Reversed alone
+    # (scale 1), near the optimum 30 halvings (31 trials) shrink it until the
+    # energy does not change at all; the Armijo test's right-hand side then
+    # rounded to the energy and accepted it, a step that moved nothing: 22
+    # iterations here, most of them leaving the energy unchanged (to the cap
+    # of 50 in an earlier version). The test now asks for a strict decrease
+    # as well: 10 iterations (steps that lower it by a few ulps still pass).
     from se3jax import _solvers
 
     plain = _solvers._secant_direction
 
     def poisoned(psolve, g, S, Y, rho):
         d = plain(psolve, g, S, Y, rho)
-        return jax.numpy.where(jax.numpy.any(rho > 0), -1e8 * d, d)
+        return jax.numpy.where(jax.numpy.any(rho > 0), -scale * d, d)
 
     fired = []
 
@@ -310,10 +312,6 @@ def test_gauss_newton_drops_useless_secant_pairs(monkeypatch):
     jax.clear_caches()  # min_accel's traces are cached: retrace with the patch
     try:
         monkeypatch.setattr(_solvers, "_secant_direction", poisoned_and_counted)
-        # Keep every positive pair after the first step (the ratio gate may
-        # keep none on this easy problem, and then there would be nothing to
-        # poison; `fired` below checks that something was).
-        monkeypatch.setattr(_solvers, "SECANT_GATE", 1e30)
         tr = solve(kf, samples_per_segment=3)
         info = jax.tree.map(np.asarray, tr.info)
     finally:
@@ -321,6 +319,7 @@ def test_gauss_newton_drops_useless_secant_pairs(monkeypatch):
         jax.clear_caches()
     ref = jax.tree.map(np.asarray, solve(kf, samples_per_segment=3).info)
     assert info["converged"] and not info["stalled"]
+    assert int(info["iterations"]) <= 15
     assert any(fired)  # steps with pairs in memory really were computed
     np.testing.assert_allclose(info["energy"], ref["energy"], rtol=1e-10)
 
