@@ -7,9 +7,9 @@ has them, else ``vmap`` of ``jacfwd`` / ``hessian``) are assembled into a block-
 ``width = 2``, block-pentadiagonal (regrouped into pairs) for ``width = 3``.
 A block-banded Cholesky (or LDLᵀ for Newton at saddles) solves it in O(N);
 no dense N x N matrix exists anywhere on this path. Gauss–Newton corrects
-``JᵀJ`` with secant pairs of its last iterations where ``JᵀJ`` overestimates
-the curvature (L-BFGS with ``(JᵀJ)⁻¹`` as the initial inverse), which costs a
-few dot products and no new derivatives.
+``JᵀJ`` with secant pairs of its last iterations (positive curvature, never
+the first step's; L-BFGS with ``(JᵀJ)⁻¹`` as the initial inverse), which costs
+a few dot products and no new derivatives.
 
 Fixed variables (keyframe poses, prescribed end twists) are masked: their rows
 and columns become identity rows with zero right-hand side.

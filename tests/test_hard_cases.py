@@ -329,7 +329,8 @@ def test_gauss_newton_stays_fast_on_fine_meshes():
     # well, polluted Gauss–Newton's model on fine meshes: 16 iterations at
     # m = 512 (44 at m = 1024) where plain Gauss–Newton needs 3. The culprit
     # is the first step's pair (long, out of the warm start), now never kept:
-    # with it, and the ratio gate alone at 1, m = 512 took 10.
+    # with it, and the ratio gate sᵀy ≤ sᵀJᵀJs alone (since dropped), m = 512
+    # took 10.
     tr = solve(random_keyframes(11, n=4), samples_per_segment=512)
     assert bool(tr.info["converged"])
     assert int(tr.info["iterations"]) <= 4
