@@ -10,6 +10,18 @@ if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
         os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false"
     ).strip()
 
+# A persistent XLA compilation cache shared by every process of a test run:
+# the README's command runs one pytest per file, and several files (and the
+# subprocesses and notebook kernels they start, which inherit the variable)
+# compile the same programs. Entries are keyed by the program, the compile
+# options, XLA_FLAGS and the jaxlib version, so a stale entry cannot be hit;
+# programs with host callbacks are never cached. Set the variable to choose
+# another directory (or JAX_ENABLE_COMPILATION_CACHE=false to turn it off).
+os.environ.setdefault(
+    "JAX_COMPILATION_CACHE_DIR",
+    os.path.join(os.path.dirname(os.path.dirname(__file__)), ".jax_cache"),
+)
+
 import jax
 import numpy as np
 import pytest

@@ -1,6 +1,8 @@
 """Repeated calls with the same shapes never recompile (counted, not timed).
 
-A listener on JAX's backend-compile event counts XLA compilations; after one
+A listener on JAX's backend-compile event counts XLA compilations (the event
+also wraps loads from the persistent cache that tests/conftest.py sets up, so a
+cache hit counts too); after one
 call per configuration, calls with new values of the same shapes and dtypes
 (poses, times, twists, metric parameters, tolerance) must add none.
 """
