@@ -5,7 +5,8 @@ The individual solves are grouped by length and vmapped (vmap computes each
 member on its own), so a batch costs one compilation per length. The lengths
 are drawn from a few values rather than a whole range, since every distinct
 length is a compilation of its own: the shortest set (one segment, the most
-padding), values between, and the longest (no padding at all).
+padding), one padded by a single keyframe, the longest (no padding at all), and
+one between.
 """
 
 import collections
@@ -18,8 +19,8 @@ from helpers import random_keyframes
 import se3jax as sj
 
 SAMPLES = 23  # per member, across its own range and a little beyond
-WIDE = (2, 3, 5, 9)  # keyframe counts a batch draws from, padded to 9
-NARROW = (2, 3, 5)  # for the costlier compilations (float32, fd)
+WIDE = (2, 3, 8, 9)  # keyframe counts a batch draws from, padded to 9
+NARROW = (2, 4, 5)  # for the costlier compilations (float32, fd)
 
 
 def ragged_sets(count, lengths, twists=True, dtype=np.float64, seed=0):
@@ -45,14 +46,23 @@ def sample(tr):
     return tr.pose(ts), V, Vd, tr.energy(sj.ParkBrockett()), tr.t1
 
 
-def compare_with_individual(sets, solve, rtol, info_keys=()):
-    """The padded batch solve against per-length vmapped unpadded solves."""
+def compare_with_individual(sets, solve, rtol, info_keys=(), batched_solve=None):
+    """The padded batch solve against per-length vmapped unpadded solves.
 
-    def run(kf):
-        tr = solve(kf)
-        return sample(tr), {k: tr.info[k] for k in info_keys}
+    ``batched_solve`` (default ``solve``) solves the padded batch: the same
+    solve with options that must not change a member's result, such as
+    ``batch_chunk``.
+    """
 
-    batched = jax.jit(jax.vmap(run))(sj.stack(sets))
+    def runner(solve):
+        def run(kf):
+            tr = solve(kf)
+            return sample(tr), {k: tr.info[k] for k in info_keys}
+
+        return run
+
+    run = runner(solve)
+    batched = jax.jit(jax.vmap(runner(batched_solve or solve)))(sj.stack(sets))
     groups = collections.defaultdict(list)
     for i, k in enumerate(sets):
         groups[k.n].append(i)

@@ -60,57 +60,23 @@ def test_split_is_least_padding():
             assert c <= chunk and k * c >= B and k * c - B < k
 
 
-def _batch(B, n=4):
-    return jax.tree.map(
-        lambda *x: jnp.stack(x), *[random_keyframes(100 + i, n=n) for i in range(B)]
+def test_chunked_min_accel_maps_over_chunks():
+    # 7 members in chunks of at most 3: k = 3 chunks of 3, two padded members.
+    # (That chunked solves and their gradients equal unchunked ones is checked
+    # on ragged batches, on compilations those tests make anyway:
+    # tests/test_ragged_min_accel.py.)
+    kf = jax.tree.map(
+        lambda *x: jnp.stack(x), *[random_keyframes(100 + i, n=4) for i in range(7)]
     )
 
-
-def test_chunked_batch_equals_one_piece():
-    # 7 members in chunks of at most 3: k = 3 chunks of 3, two padded members.
-    kf = _batch(7)
-
-    def solve(chunk):
-        return jax.jit(jax.vmap(lambda k: sj.min_accel(k, batch_chunk=chunk)))(kf)
-
-    a, b = solve(3), solve(None)
-
-    # The chunked program maps over 3 chunks, one more scan of length 3.
     def jaxpr(chunk):
         return str(
             jax.make_jaxpr(jax.vmap(lambda k: sj.min_accel(k, batch_chunk=chunk)))(kf)
         )
 
+    # The chunked program maps over 3 chunks, one more scan of length 3.
     # (n = 4 keyframes: the warm start has scans of length 3 of its own.)
     assert jaxpr(3).count("length=3") > jaxpr(None).count("length=3")
-    t = jnp.linspace(0.0, 1.0, 9)
-
-    def sample(tr, ts):
-        return tr.pose(ts[0] + t * (ts[-1] - ts[0]))
-
-    pa, pb = jax.vmap(sample)(a, kf.times), jax.vmap(sample)(b, kf.times)
-    np.testing.assert_allclose(pa, pb, atol=1e-9)
-    assert bool(jnp.all(a.info["converged"]))
-    np.testing.assert_array_equal(a.info["iterations"], b.info["iterations"])
-    np.testing.assert_array_equal(a.info["is_minimum"], b.info["is_minimum"])
-
-
-def test_gradient_through_a_chunked_batch():
-    kf = _batch(5)
-
-    def loss(poses, chunk):
-        k = sj.Keyframes(poses, kf.times, kf.twist_start, kf.twist_end)
-
-        def one(k):
-            tr = sj.min_accel(k, batch_chunk=chunk, certify=False)
-            return jnp.sum(tr.pose(0.5 * (k.times[0] + k.times[-1]))[:3, 3] ** 2)
-
-        return jnp.sum(jax.vmap(one)(k))
-
-    ga = jax.jit(jax.grad(loss), static_argnums=1)(kf.poses, 2)
-    gb = jax.jit(jax.grad(loss), static_argnums=1)(kf.poses, None)
-    np.testing.assert_allclose(ga, gb, rtol=1e-8, atol=1e-10)
-    assert bool(jnp.all(jnp.isfinite(ga)))
 
 
 @pytest.mark.parametrize("bad", [0, -1, 2.5, True])

@@ -2,9 +2,9 @@
 
 A listener on JAX's backend-compile event counts XLA compilations (the event
 also wraps loads from the persistent cache that tests/conftest.py sets up, so a
-cache hit counts too); after one
-call per configuration, calls with new values of the same shapes and dtypes
-(poses, times, twists, metric parameters, tolerance) must add none.
+cache hit counts too); after one call per configuration, calls with new values
+of the same shapes and dtypes (poses, times, twists, metric parameters,
+tolerance) must add none.
 """
 
 import contextlib
