@@ -5,10 +5,21 @@ import os
 # The compiler options se3jax uses for its own entry points (se3jax/_compile.py),
 # for the whole process: many tests jit their own functions around se3jax, and
 # the suite is compile-bound. Set before JAX starts a backend.
+#
+# And LLVM's optimisation level 0 for the generated CPU code: the suite spends
+# most of its time compiling, and its programs run for milliseconds. Measured
+# on the CI-class Xeon (2 cores, idle): the hermite gradient program of
+# test_gradients compiles in 114 s instead of 181 s, the fd one in 39 s instead
+# of 70 s, a forward solve in 20 s instead of 27 s; they run 2–4x slower (a
+# forward solve 46 ms instead of 17 ms). XLA's own optimisations (fusion,
+# algebraic simplification) still run, so what is computed is the same
+# program; benchmarks (scripts/) never use this setting.
 if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (
         os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false"
     ).strip()
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] += " --xla_backend_optimization_level=0"
 
 # A persistent XLA compilation cache shared by every process of a test run:
 # the README's command runs one pytest per file, and several files (and the

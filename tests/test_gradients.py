@@ -47,7 +47,13 @@ def loss_fns(scheme, metric_kind, dtype=np.float64):
         tr = sj.min_accel(kf, metric, scheme=scheme, certify=False)
         return sampled_loss(tr, ts)
 
-    return jax.jit(loss), jax.jit(jax.grad(loss, argnums=(0, 1)))
+    # One compiled program gives both the loss (for the finite differences) and
+    # its gradient: the suite is compile-bound, and a separate jit(loss) would
+    # compile the solve a second time.
+    value_and_grad = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))
+    return (lambda kf, metric: value_and_grad(kf, metric)[0]), (
+        lambda kf, metric: value_and_grad(kf, metric)[1]
+    )
 
 
 def perturbations(kf):
@@ -119,45 +125,22 @@ def test_min_accel_gradient_wrt_coupled_metric():
         tr = sj.min_accel(kf, sj.LeftInvariant(W), certify=False)
         return sampled_loss(tr, ts), tr.info["converged"]
 
-    L = jax.jit(loss)
-    (_, conv), g = jax.jit(jax.value_and_grad(loss, has_aux=True))(W0)
+    value_and_grad = jax.jit(jax.value_and_grad(loss, has_aux=True))
+    (_, conv), g = value_and_grad(W0)
     assert bool(conv)
     ad = float(jnp.sum(g.matrix() * dW) if hasattr(g, "matrix") else jnp.sum(g * dW))
-    fd = float(fd5(lambda e: L(W0 + e * dW)[0]))
+    fd = float(fd5(lambda e: value_and_grad(W0 + e * dW)[0][0]))
     print(f"dW: implicit {ad:.10e} fd {fd:.10e}")
     assert abs(ad - fd) <= 1e-5 * abs(fd)
 
 
-def test_forward_mode_matches_reverse_mode():
-    kf, ts = problem()
-    metric = sj.ParkBrockett(1.3, 0.7)
-    _, G = loss_fns("hermite", "pb")
-    gk, gm = G(kf, metric)
-    direction = kf.poses[2] @ sj.lie.hat(jnp.asarray(XI))
-    dkf = jax.tree.map(jnp.zeros_like, kf)
-    dkf = eqx.tree_at(lambda k: k.poses, dkf, dkf.poses.at[2].set(direction))
-    dkf = eqx.tree_at(lambda k: k.times, dkf, dkf.times.at[1].set(0.7))
-    dmet = sj.ParkBrockett(jnp.asarray(0.2), jnp.asarray(-0.5))
-
-    def loss(kf, metric):
-        return sampled_loss(sj.min_accel(kf, metric, certify=False), ts)
-
-    _, jvp = jax.jit(lambda a, b: jax.jvp(loss, (a, b), (dkf, dmet)))(kf, metric)
-    rev = (
-        jnp.sum(gk.poses * dkf.poses)
-        + jnp.sum(gk.times * dkf.times)
-        + 0.2 * gm.alpha
-        - 0.5 * gm.beta
-    )
-    np.testing.assert_allclose(float(jvp), float(rev), rtol=1e-9)
-
-
-def test_certified_gradient_reuses_the_hessian(monkeypatch):
-    # certify=True (the default) forms the exact Hessian at the solution for
-    # the inertia; the implicit rule must reuse it, not form a second one, and
-    # give the gradient of certify=False (which the finite-difference tests
-    # check). (Newton's own blocks are one polishing step from the solution,
-    # so with Newton the rule still forms its Hessian.)
+def test_forward_mode_through_a_certified_solve_matches_reverse_mode(monkeypatch):
+    # Forward mode through certify=True (the default), against reverse mode
+    # through certify=False (which the finite-difference tests check): one
+    # compilation covers both rules. certify=True forms the exact Hessian at the
+    # solution for the inertia, and the implicit rule must reuse it, not form a
+    # second one. (Newton's own blocks are one polishing step from the
+    # solution, so with Newton the rule still forms its Hessian.)
     import se3jax._implicit as imp
 
     calls = []
@@ -170,15 +153,27 @@ def test_certified_gradient_reuses_the_hessian(monkeypatch):
     monkeypatch.setattr(imp, "_newton_linearize", counting)
     kf, ts = problem()
     metric = sj.ParkBrockett(1.3, 0.7)
+    _, G = loss_fns("hermite", "pb")
+    gk, gm = G(kf, metric)
+    calls.clear()  # loss_fns' certify=False trace forms its Hessian in the rule
+    direction = kf.poses[2] @ sj.lie.hat(jnp.asarray(XI))
+    dkf = jax.tree.map(jnp.zeros_like, kf)
+    dkf = eqx.tree_at(lambda k: k.poses, dkf, dkf.poses.at[2].set(direction))
+    dkf = eqx.tree_at(lambda k: k.times, dkf, dkf.times.at[1].set(0.7))
+    dmet = sj.ParkBrockett(jnp.asarray(0.2), jnp.asarray(-0.5))
 
     def loss(kf, metric):  # certify=True: a trace of its own
         return sampled_loss(sj.min_accel(kf, metric), ts)
 
-    got = jax.jit(jax.grad(loss, argnums=(0, 1)))(kf, metric)
+    _, jvp = jax.jit(lambda a, b: jax.jvp(loss, (a, b), (dkf, dmet)))(kf, metric)
     assert calls and not any(calls), calls  # only the gradient, no Hessian
-    want = loss_fns("hermite", "pb")[1](kf, metric)
-    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
-        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+    rev = (
+        jnp.sum(gk.poses * dkf.poses)
+        + jnp.sum(gk.times * dkf.times)
+        + 0.2 * gm.alpha
+        - 0.5 * gm.beta
+    )
+    np.testing.assert_allclose(float(jvp), float(rev), rtol=1e-9)
 
 
 def test_float32_gradients_are_finite():

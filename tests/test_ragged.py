@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from conftest import tol
 from helpers import random_keyframes
-from ragged import NARROW, WIDE, compare_with_individual, ragged_sets
+from ragged import NARROW, SHORT, WIDE, compare_with_individual, ragged_sets
 
 import se3jax as sj
 
@@ -45,8 +45,12 @@ def test_stack_rejects_bad_batches():
         sj.Keyframes(a.poses, a.times, valid=jnp.ones(a.n))
 
 
+# Each length in a case is a compilation. The wide padding (2, 3, 8, 9) is
+# checked with both end twists given; a missing end twist (a natural end, which
+# must sit at the last real keyframe, not at the padding) with one segment
+# padded by one keyframe and one set not padded.
 EXPMAP_CASES = [
-    (chart, twists, np.float64, WIDE)
+    (chart, twists, np.float64, WIDE if twists is True else SHORT)
     for chart in ("global", "local")
     for twists in (True, "start", False)
 ] + [("local", True, np.float32, NARROW), ("global", False, np.float32, NARROW)]

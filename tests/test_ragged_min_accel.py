@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import random_keyframes
-from ragged import NARROW, WIDE, compare_with_individual, ragged_sets
+from ragged import NARROW, SHORT, WIDE, compare_with_individual, ragged_sets
 
 import se3jax as sj
 
@@ -22,7 +22,10 @@ import se3jax as sj
 def test_min_accel_hermite_ragged_batch_of_256(twists):
     # The padded batch is also solved in chunks (batch_chunk = 96: three chunks
     # of 86, two padding members): a member's result may depend on neither.
-    sets = ragged_sets(256, WIDE, twists=twists, seed=1)
+    # Natural ends draw from two lengths (one segment padded by one keyframe,
+    # and no padding): each length is a compilation, and the wide padding is
+    # the clamped case's.
+    sets = ragged_sets(256, WIDE if twists else SHORT, twists=twists, seed=1)
     worst = compare_with_individual(
         sets,
         lambda k: sj.min_accel(k, certify=False),
