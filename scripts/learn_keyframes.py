@@ -42,7 +42,9 @@ NUM_OBS = 41
 
 def setup(seed=3):
     kf = random_keyframes(seed, n=4, spread=1.0)
-    truth = sj.min_accel(kf, sj.ParkBrockett(1.0, TRUE_RATIO))
+    # certify=False: the same compiled program as the final eager loss below
+    # (the certificate would be a second, larger compilation nothing reads).
+    truth = sj.min_accel(kf, sj.ParkBrockett(1.0, TRUE_RATIO), certify=False)
     ts = jnp.linspace(kf.times[0], kf.times[-1], NUM_OBS)
     observed = truth.pose(ts)
     rng = np.random.default_rng(seed)

@@ -331,8 +331,8 @@ def test_vmap_status_marks_bad_members_only(chart):
     ]
     assert np.isfinite(out.coeffs).all() and np.isfinite(out.knots).all()
     ref = sj.expmap_spline(good_kf, chart)
-    for i in (0, 2):
-        np.testing.assert_array_equal(out.coeffs[i], ref.coeffs)
+    for i in (0, 2):  # equal to rounding: a vmapped program against an eager one
+        np.testing.assert_allclose(out.coeffs[i], ref.coeffs, rtol=1e-13, atol=1e-13)
     if chart == "local":
         np.testing.assert_array_equal(out.info["converged"], [True, False, True])
     # The bad member contributes nothing, and no NaN, to a masked batch loss.
