@@ -94,7 +94,10 @@ def min_accel_fn(
             certify=certify,
             max_iters=max_iters,
         )
-        return tr.pose(sample_times(kf)), tr.info["converged"]
+        out = tr.pose(sample_times(kf)), tr.info["converged"]
+        # The certificate as an output: a program that drops it lets XLA
+        # eliminate the Hessian and times certify=False instead.
+        return (*out, tr.info["is_minimum"]) if certify else out
 
     return fn
 
@@ -368,22 +371,30 @@ def peak_rss_mib():
 
 
 def case_memory(quick):
+    """certify=True (the default) then certify=False, in one process."""
     B = 64 if quick else 1024
     kf, _ = keyframe_batch(B, 5, seed=900)
-    rss0 = peak_rss_mib()
-    c_s, r_s, out, c = measure(min_accel_fn(certify=True), kf, 2)
-    ma = c.memory_analysis()
-    return dict(
-        B=B,
-        compile_s=c_s,
-        run_s=r_s,
-        temp=ma.temp_size_in_bytes,
-        args=ma.argument_size_in_bytes,
-        outs=ma.output_size_in_bytes,
-        rss0=rss0,
-        rss1=peak_rss_mib(),
-        converged=float(np.mean(np.asarray(out[1]))),
-    )
+    rows = []
+    for certify in (True, False):
+        rss0 = peak_rss_mib()
+        c_s, r_s, out, c = measure(min_accel_fn(certify=certify), kf, 2)
+        ma = c.memory_analysis()
+        rows.append(
+            dict(
+                B=B,
+                certify=certify,
+                compile_s=c_s,
+                run_s=r_s,
+                temp=ma.temp_size_in_bytes,
+                args=ma.argument_size_in_bytes,
+                outs=ma.output_size_in_bytes,
+                rss0=rss0,
+                rss1=peak_rss_mib(),
+                converged=float(np.mean(np.asarray(out[1]))),
+                minimum=float(np.mean(np.asarray(out[2]))) if certify else None,
+            )
+        )
+    return rows
 
 
 def main(argv=None):
@@ -406,22 +417,38 @@ def main(argv=None):
             write_section(args.out, title, text)
 
     if 6 in cases:  # first: the process's peak RSS is then this case's
-        r = out["memory"] = case_memory(args.quick)
-        write(
-            "Memory: a batch of 1024",
-            [
-                f"`jax.jit(jax.vmap(min_accel))` over B = {r['B']} spatial problems "
-                "(n = 5, hermite m = 4, Gauss–Newton, certify=True, float64, 100 poses "
-                "sampled per problem):",
-                "",
-                "| compile (s) | run (s) | XLA temporaries (MiB) | arguments (MiB) | "
-                "outputs (MiB) | process peak RSS before / after (MiB) | converged |",
-                "|---|---|---|---|---|---|---|",
-                f"| {r['compile_s']:.1f} | {r['run_s']:.2f} | {r['temp'] / 2**20:.1f} | "
-                f"{r['args'] / 2**20:.2f} | {r['outs'] / 2**20:.2f} | "
-                f"{r['rss0']:.0f} / {r['rss1']:.0f} | {100 * r['converged']:.1f}% |",
-            ],
-        )
+        rows6 = out["memory"] = case_memory(args.quick)
+        B6 = rows6[0]["B"]
+        lines6 = [
+            f"`jax.jit(jax.vmap(min_accel))` over B = {B6} spatial problems "
+            "(n = 5, hermite m = 4, Gauss–Newton, float64, 100 poses sampled per "
+            "problem), with the certificate (`certify=True`, the default: the "
+            "inertia of the exact Hessian at the solution, `info['is_minimum']` "
+            "an output of the program) and without, in that order, one process:",
+            "",
+            "| certify | compile (s) | run (s) | XLA temporaries (MiB) | arguments (MiB) | "
+            "outputs (MiB) | process peak RSS before / after (MiB) | converged | "
+            "certified minima |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for r in rows6:
+            cert = "—" if r["minimum"] is None else f"{100 * r['minimum']:.1f}%"
+            lines6.append(
+                f"| {r['certify']} | {r['compile_s']:.1f} | {r['run_s']:.2f} | "
+                f"{r['temp'] / 2**20:.1f} | {r['args'] / 2**20:.2f} | "
+                f"{r['outs'] / 2**20:.2f} | {r['rss0']:.0f} / {r['rss1']:.0f} | "
+                f"{100 * r['converged']:.1f}% | {cert} |"
+            )
+        t, f = rows6
+        lines6 += [
+            "",
+            f"The certificate costs {t['compile_s'] / f['compile_s']:.1f}× the compile "
+            f"time and {t['run_s'] / f['run_s']:.1f}× the run time of the solve without "
+            "it (the exact Hessian of every element, forward-over-reverse at each "
+            "quadrature point, and one banded LDLᵀ). The peak RSS is the process's "
+            "high-water mark, so the second row's is not its own.",
+        ]
+        write("Memory: a batch of 1024", lines6)
     if 1 in cases:
         rows, solver_rows = case_throughput(args.quick, repeats)
         out["throughput"], out["solvers"] = rows, solver_rows

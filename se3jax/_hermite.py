@@ -70,6 +70,53 @@ def _past_last(kf, key_idx, num_nodes):
     return jnp.arange(num_nodes) > _last_node(kf, key_idx)
 
 
+def _ymap_curvature(delta, V1, gy, P0, P1, C):
+    """``∇²(gy · y(x))`` at x = 0 for the element map x → y = (Δ', V₀', m₁'), closed form.
+
+    ``Δ' = log(exp(−δ₀) exp(Δ) exp(δ₁))`` and ``m₁' = Φ(Δ')⁻¹(V₁ + dV₁)``
+    (V₀' is linear). Along ``δ₁ = t u`` the right-trivialised velocity is u,
+    so ``Δ̇' = Φ(Δ')⁻¹u`` and ``Δ̈' = DΦ⁻¹(Δ)[Φ(Δ)⁻¹u] u``; along
+    ``δ₀ = t u``, ``Δ̇' = −Φ(−Δ')⁻¹u`` and ``Δ̈' = −DΦ⁻¹(−Δ)[Φ(−Δ)⁻¹u] u``;
+    the mixed derivative is ``DΦ⁻¹(−Δ)[Φ(Δ)⁻¹w] u``. Each is contracted
+    with ``q = ∂(gy · y)/∂Δ'`` through ``∂(Φ(±Δ)⁻ᵀq)/∂Δ`` (6x6), and
+    polarised where both directions act on the same node. (Forward-over-reverse
+    through the 4x4 log and exp, 24 directions, took 42% of the element
+    Hessian's run time.)
+
+    Args:
+        delta: ``(6,)`` Δ = log(g_k⁻¹ g_{k+1}).
+        V1: ``(6,)`` twist of node k+1.
+        gy: ``(18,)`` gradient in y = (Δ, V₀, m₁).
+        P0, P1: ``Φ(−Δ)⁻¹``, ``Φ(Δ)⁻¹`` (6x6).
+        C: ``∂m₁/∂Δ`` (6x6), m₁ = Φ(Δ)⁻¹V₁.
+
+    Returns:
+        ``(24, 24)``, variables ``(δ_k, dV_k, δ_{k+1}, dV_{k+1})``.
+    """
+    eye = jnp.eye(6, dtype=delta.dtype)
+
+    def K(t, v):  # ∂(Φ(t)⁻ᵀv)/∂t (rows of dexp_inv_apply(t, I): Φ(t)⁻¹e_j)
+        return jax.jacfwd(lambda s: dexp_inv_apply(s, eye) @ v)(t)
+
+    g_d, g_m = gy[:6], gy[12:]
+    q = g_d + C.T @ g_m  # ∂(gy · y)/∂Δ'
+    B1 = (K(delta, q) @ P1).T
+    Km = K(-delta, q)
+    B0 = -(Km @ P0).T
+    Mx = Km @ P1  # rows δ₀, columns δ₁
+    Jd = jnp.concatenate([-P0, P1], 1)  # ∂Δ'/∂(δ₀, δ₁)
+    H_psi = jax.hessian(lambda t: g_m @ dexp_inv_apply(t, V1))(delta)
+    Hd = Jd.T @ H_psi @ Jd + jnp.block(
+        [[0.5 * (B0 + B0.T), Mx], [Mx.T, 0.5 * (B1 + B1.T)]]
+    )
+    Cv = K(delta, g_m) @ Jd  # rows dV₁, columns (δ₀, δ₁)
+    H = jnp.zeros((24, 24), gy.dtype)
+    idx = np.r_[0:6, 12:18]
+    H = H.at[np.ix_(idx, idx)].set(Hd)
+    H = H.at[18:24, idx].set(Cv)
+    return H.at[idx, 18:24].set(Cv.T)
+
+
 class HermiteScheme:
     """Element functions of the Hermite discretisation (static helper, no state)."""
 
@@ -211,9 +258,10 @@ class HermiteScheme:
         """Energy, gradient and exact Hessian in the node increments x, at x = 0.
 
         Equal to ``jax.hessian`` of :meth:`element_energy` after
-        ``retract_local`` (tested), at about half the cost, by the chain rule
-        through the element's structure: x → y = (Δ, V₀, m₁) (exact to second
-        order, by autodiff of the matrix log), y → z = (ξ, ξ̇, ξ̈) at each
+        ``retract_local`` (tested), at a fraction of the cost, by the chain
+        rule through the element's structure: x → y = (Δ, V₀, m₁) (first and
+        second order in closed form, :func:`_ymap_curvature`; no matrix log
+        is differentiated), y → z = (ξ, ξ̇, ξ̈) at each
         point (the Hermite basis, scalars), and the point density
         ``f(z) = ⟨A, A⟩_W``. Since ``A = Φ(ξ)ξ̈ + c(ξ, ξ̇)`` is affine in ξ̈,
         ``∇²f = 2 (J_Aᵀ W J_A + ∇²⟨λ, A⟩)`` with ``λ = W A`` held fixed needs
@@ -235,16 +283,21 @@ class HermiteScheme:
         W = metric.matrix().astype(h.dtype)
         W = 0.5 * (W + W.T)  # the energy sees only W's symmetric part
 
-        def ymap(x):
-            x = x.reshape(2, 12)
-            dl = log(inverse(g[0] @ exp(x[0, :6])) @ (g[1] @ exp(x[1, :6])))
-            return jnp.concatenate(
-                [dl, V[0] + x[0, 6:], dexp_inv_apply(dl, V[1] + x[1, 6:])]
-            )
+        delta = log(inverse(g[0]) @ g[1])
+        eye = jnp.eye(6, dtype=h.dtype)
+        # x → y in closed form, as in residual_jacobian: Δ' = Δ + Φ(Δ)⁻¹δ₁ −
+        # Φ(−Δ)⁻¹δ₀, V₀' = V₀ + dV₀, m₁' = Φ(Δ')⁻¹(V₁ + dV₁); columns
+        # (δ₀, dV₀, δ₁, dV₁).
+        P1 = dexp_inv_apply(delta, eye).T  # Φ(Δ)⁻¹
+        P0 = dexp_inv_apply(-delta, eye).T  # Φ(−Δ)⁻¹
+        m1, C = jax.linearize(lambda t: dexp_inv_apply(t, V[1]), delta)
+        C = jax.vmap(C, out_axes=1)(eye)  # ∂m₁/∂Δ'
+        z6 = jnp.zeros((6, 6), h.dtype)
+        M = jnp.block(
+            [[-P0, z6, P1, z6], [z6, eye, z6, z6], [-C @ P0, z6, C @ P1, P1]]
+        )  # (18, 24)
+        y = jnp.concatenate([delta, V[0], m1])
 
-        x0 = jnp.zeros(24, h.dtype)
-        y, M = jax.linearize(ymap, x0)
-        M = jax.vmap(M, out_axes=1)(jnp.eye(24, dtype=h.dtype))  # (18, 24)
         xi, dxi, ddxi = self._polys(y[:6], y[6:12], y[12:], h)
         basis = self._basis(h)  # (k, q, j)
 
@@ -287,7 +340,7 @@ class HermiteScheme:
             bq,
             Hq.reshape(-1, 3, 6, 3, 6),
         ).reshape(18, 18)
-        Hx = M.T @ Hy @ M + jax.hessian(lambda x: gy @ ymap(x))(x0)
+        Hx = M.T @ Hy @ M + _ymap_curvature(delta, V[1], gy, P0, P1, C)
         gx = M.T @ gy
         if d.on is not None:
             e, gx, Hx = d.on * e, d.on * gx, d.on * Hx
