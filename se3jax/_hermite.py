@@ -77,8 +77,9 @@ def _ymap_curvature(delta, V1, gy, P0, P1, C):
     (V₀' is linear). Along ``δ₁ = t u`` the right-trivialised velocity is u,
     so ``Δ̇' = Φ(Δ')⁻¹u`` and ``Δ̈' = DΦ⁻¹(Δ)[Φ(Δ)⁻¹u] u``; along
     ``δ₀ = t u``, ``Δ̇' = −Φ(−Δ')⁻¹u`` and ``Δ̈' = −DΦ⁻¹(−Δ)[Φ(−Δ)⁻¹u] u``;
-    the mixed derivative is ``DΦ⁻¹(−Δ)[Φ(Δ)⁻¹w] u``. Each is contracted
-    with ``q = ∂(gy · y)/∂Δ'`` through ``∂(Φ(±Δ)⁻ᵀq)/∂Δ`` (6x6), and
+    the mixed derivative along δ₀ = u, δ₁ = w is ``DΦ⁻¹(−Δ)[Φ(Δ)⁻¹w] u``
+    (DΦ⁻¹(t)[a]: the derivative of Φ(·)⁻¹ at t along a). Each is contracted
+    with ``q = ∂(gy · y)/∂Δ'`` through ``K(t, q) = ∂(Φ(t)⁻ᵀq)/∂t`` at t = ±Δ (6x6), and
     polarised where both directions act on the same node. (Forward-over-reverse
     through the 4x4 log and exp, 24 directions, took 42% of the element
     Hessian's run time.)
@@ -110,7 +111,7 @@ def _ymap_curvature(delta, V1, gy, P0, P1, C):
         [[0.5 * (B0 + B0.T), Mx], [Mx.T, 0.5 * (B1 + B1.T)]]
     )
     Cv = K(delta, g_m) @ Jd  # rows dV₁, columns (δ₀, δ₁)
-    H = jnp.zeros((24, 24), gy.dtype)
+    H = jnp.zeros((24, 24), Hd.dtype)
     idx = np.r_[0:6, 12:18]
     H = H.at[np.ix_(idx, idx)].set(Hd)
     H = H.at[18:24, idx].set(Cv)

@@ -173,8 +173,8 @@ def _newton_linearize(p: Problem, state, num_nodes: int, with_hessian: bool = Tr
     dtype = _dtype(p)
 
     if with_hessian and getattr(p.scheme, "energy_hessian", None) is not None:
-        # The scheme's structured Hessian (equal to jax.hessian below, about
-        # half the cost).
+        # The scheme's structured Hessian (equal to jax.hessian below, a
+        # fraction of the cost).
         e_val, gl, H = jax.vmap(
             lambda loc, h: p.scheme.energy_hessian(loc, h, p.metric)
         )(local, p.h)

@@ -154,6 +154,56 @@ def test_structured_jacobian_is_exact(metric, step, dtype):
         np.testing.assert_allclose(J, Je, atol=2e-5 * scale)
 
 
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_element_map_curvature_is_exact(dtype):
+    # energy_hessian's second derivative of x → y = (Δ', V₀', m₁') in closed
+    # form (_ymap_curvature) against jax.hessian through the matrix log, on
+    # its own: in the element Hessian it is a fraction of MᵀHyM. Angles 0,
+    # below the Taylor thresholds, generic, near π.
+    from se3jax._hermite import _ymap_curvature
+    from se3jax._se3 import exp, inverse, log
+
+    rng = np.random.default_rng(4)
+    cases = []
+    for theta in (0.0, 0.2, 1.7, np.pi - 1e-4):
+        axis = rng.normal(size=3)
+        rel = np.concatenate([theta * axis / np.linalg.norm(axis), rng.normal(size=3)])
+        cases.append(
+            (rng.normal(size=6), rel, rng.normal(size=(2, 6)), rng.normal(size=18))
+        )
+    a0, rel, V, gy = (np.stack(c) for c in zip(*cases, strict=True))
+
+    def ref(a0, rel, V, gy):
+        g0 = exp(a0)
+        g1 = g0 @ exp(rel)
+
+        def ymap(x):
+            x = x.reshape(2, 12)
+            dl = log(inverse(g0 @ exp(x[0, :6])) @ (g1 @ exp(x[1, :6])))
+            return jnp.concatenate(
+                [dl, V[0] + x[0, 6:], P.dexp_inv_apply(dl, V[1] + x[1, 6:])]
+            )
+
+        return jax.hessian(lambda x: gy @ ymap(x))(jnp.zeros(24, a0.dtype))
+
+    def closed(a0, rel, V, gy):
+        g0 = exp(a0)
+        delta = log(inverse(g0) @ (g0 @ exp(rel)))
+        eye = jnp.eye(6, dtype=delta.dtype)
+        P1 = P.dexp_inv_apply(delta, eye).T
+        P0 = P.dexp_inv_apply(-delta, eye).T
+        _, C = jax.linearize(lambda t: P.dexp_inv_apply(t, V[1]), delta)
+        C = jax.vmap(C, out_axes=1)(eye)
+        return _ymap_curvature(delta, V[1], gy, P0, P1, C)
+
+    args = [jnp.asarray(x, dtype) for x in (a0, rel, V, gy)]
+    H_ref = jax.jit(jax.vmap(ref))(*args)
+    H = jax.jit(jax.vmap(closed))(*args)
+    assert H.dtype == dtype
+    err = jnp.max(jnp.abs(H - H_ref), (1, 2)) / jnp.max(jnp.abs(H_ref), (1, 2))
+    np.testing.assert_array_less(err, tol(dtype, 1e-10, 1e-4))
+
+
 @pytest.mark.parametrize(
     ("metric", "dtype"),
     [
@@ -175,10 +225,12 @@ def test_structured_hessian_is_exact(metric, dtype):
         metric = sj.LeftInvariant(jnp.asarray(Q @ np.diag(np.arange(1, 7.0)) @ Q.T))
     sc = HermiteScheme()
     rng = np.random.default_rng(9)
-    rel = rng.normal(size=(4, 6))
+    rel = rng.normal(size=(5, 6))
     rel[1] *= 1e-7
     rel[2, :3] *= (np.pi - 1e-4) / np.linalg.norm(rel[2, :3])
-    g0 = [L.exp(jnp.asarray(x)) for x in rng.normal(size=(4, 6))]
+    # Below both dtypes' Taylor thresholds, translation O(1).
+    rel[4, :3] *= 0.2 / np.linalg.norm(rel[4, :3])
+    g0 = [L.exp(jnp.asarray(x)) for x in rng.normal(size=(5, 6))]
     g = jnp.stack(
         [
             jnp.stack([a, a @ L.exp(jnp.asarray(r))])
@@ -186,9 +238,10 @@ def test_structured_hessian_is_exact(metric, dtype):
         ]
     )
     g = g.astype(dtype)
-    V = jnp.asarray(rng.normal(size=(4, 2, 6)), dtype)
-    h = jnp.asarray([0.7, 1.3, 0.4, 0.9], dtype)
-    on = jnp.asarray([1.0, 0.0, 0.5, 1.0], dtype)
+    V = jnp.asarray(rng.normal(size=(5, 2, 6)), dtype)
+    h = jnp.asarray([0.7, 1.3, 0.4, 0.9, 1.1], dtype)
+    # (The near-identity step weighted 1: a zero flag would zero both sides.)
+    on = jnp.asarray([1.0, 1.0, 0.5, 0.0, 1.0], dtype)
 
     def both(g, V, d):
         def exact(x):
