@@ -70,6 +70,23 @@ def _past_last(kf, key_idx, num_nodes):
     return jnp.arange(num_nodes) > _last_node(kf, key_idx)
 
 
+def _element_map(g, V):
+    """The element map x → y = (Δ', V₀', m₁') at x = 0 and its first-order pieces.
+
+    ``Δ' = log(exp(−δ₀) g₀⁻¹g₁ exp(δ₁)) ≈ Δ + Φ(Δ)⁻¹δ₁ − Φ(−Δ)⁻¹δ₀``,
+    ``V₀' = V₀ + dV₀``, ``m₁' = Φ(Δ')⁻¹(V₁ + dV₁)``.
+
+    Returns:
+        ``(Δ, m₁, Φ(−Δ)⁻¹, Φ(Δ)⁻¹, ∂m₁/∂Δ)``: ``(6,)``, ``(6,)`` and 6x6 each.
+    """
+    delta = log(inverse(g[0]) @ g[1])
+    eye = jnp.eye(6, dtype=delta.dtype)
+    P1 = dexp_inv_apply(delta, eye).T  # Φ(Δ)⁻¹ (rows of the action: Φ⁻¹e_j)
+    P0 = dexp_inv_apply(-delta, eye).T  # Φ(−Δ)⁻¹
+    m1, C = jax.linearize(lambda t: dexp_inv_apply(t, V[1]), delta)
+    return delta, m1, P0, P1, jax.vmap(C, out_axes=1)(eye)
+
+
 def _ymap_curvature(delta, V1, gy, P0, P1, C):
     """``∇²(gy · y(x))`` at x = 0 for the element map x → y = (Δ', V₀', m₁'), closed form.
 
@@ -227,14 +244,8 @@ class HermiteScheme:
         """
         g, V = local
         h = d.h
-        delta = log(inverse(g[0]) @ g[1])
+        delta, m1, P0, P1, C = _element_map(g, V)
         R0 = g[0, :3, :3]
-        eye = jnp.eye(6, dtype=h.dtype)
-        # x → y: Δ' = Δ + Φ(Δ)⁻¹δ₁ − Φ(−Δ)⁻¹δ₀, V₀' = V₀ + dV₀, m₁' = Φ(Δ')⁻¹(V₁ + dV₁).
-        P1 = dexp_inv_apply(delta, eye).T  # Φ(Δ)⁻¹
-        P0 = dexp_inv_apply(-delta, eye).T  # Φ(−Δ)⁻¹
-        m1, C = jax.linearize(lambda t: dexp_inv_apply(t, V[1]), delta)
-        C = jax.vmap(C, out_axes=1)(eye)  # ∂m₁/∂Δ'
         xi, dxi, ddxi = self._polys(delta, V[0], m1, h)
         basis = self._basis(h)
         r, z, Jp = jax.vmap(lambda a, b, c: point_jacobian(a, b, c, metric, U, R0))(
@@ -284,15 +295,9 @@ class HermiteScheme:
         W = metric.matrix().astype(h.dtype)
         W = 0.5 * (W + W.T)  # the energy sees only W's symmetric part
 
-        delta = log(inverse(g[0]) @ g[1])
+        delta, m1, P0, P1, C = _element_map(g, V)
         eye = jnp.eye(6, dtype=h.dtype)
-        # x → y in closed form, as in residual_jacobian: Δ' = Δ + Φ(Δ)⁻¹δ₁ −
-        # Φ(−Δ)⁻¹δ₀, V₀' = V₀ + dV₀, m₁' = Φ(Δ')⁻¹(V₁ + dV₁); columns
-        # (δ₀, dV₀, δ₁, dV₁).
-        P1 = dexp_inv_apply(delta, eye).T  # Φ(Δ)⁻¹
-        P0 = dexp_inv_apply(-delta, eye).T  # Φ(−Δ)⁻¹
-        m1, C = jax.linearize(lambda t: dexp_inv_apply(t, V[1]), delta)
-        C = jax.vmap(C, out_axes=1)(eye)  # ∂m₁/∂Δ'
+        # x → y, columns (δ₀, dV₀, δ₁, dV₁) (_element_map).
         z6 = jnp.zeros((6, 6), h.dtype)
         M = jnp.block(
             [[-P0, z6, P1, z6], [z6, eye, z6, z6], [-C @ P0, z6, C @ P1, P1]]

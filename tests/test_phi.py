@@ -160,7 +160,7 @@ def test_element_map_curvature_is_exact(dtype):
     # form (_ymap_curvature) against jax.hessian through the matrix log, on
     # its own: in the element Hessian it is a fraction of MᵀHyM. Angles 0,
     # below the Taylor thresholds, generic, near π.
-    from se3jax._hermite import _ymap_curvature
+    from se3jax._hermite import _element_map, _ymap_curvature
     from se3jax._se3 import exp, inverse, log
 
     rng = np.random.default_rng(4)
@@ -188,12 +188,7 @@ def test_element_map_curvature_is_exact(dtype):
 
     def closed(a0, rel, V, gy):
         g0 = exp(a0)
-        delta = log(inverse(g0) @ (g0 @ exp(rel)))
-        eye = jnp.eye(6, dtype=delta.dtype)
-        P1 = P.dexp_inv_apply(delta, eye).T
-        P0 = P.dexp_inv_apply(-delta, eye).T
-        _, C = jax.linearize(lambda t: P.dexp_inv_apply(t, V[1]), delta)
-        C = jax.vmap(C, out_axes=1)(eye)
+        delta, _, P0, P1, C = _element_map(jnp.stack([g0, g0 @ exp(rel)]), V)
         return _ymap_curvature(delta, V[1], gy, P0, P1, C)
 
     args = [jnp.asarray(x, dtype) for x in (a0, rel, V, gy)]
