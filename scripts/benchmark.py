@@ -1,15 +1,15 @@
 """se3jax benchmarks: throughput, scaling, accuracy against solve_bvp, metrics, memory.
 
-Usage: python scripts/benchmark.py [--cases 1,2,3,4,6] [--quick] [--out BENCHMARKS.md]
+Usage: python scripts/benchmark.py [--cases 1,2,3,4,6,7] [--quick] [--out BENCHMARKS.md]
 
 Writes one ``BENCHMARKS.md`` section per case (the machine, the command and a
 table; the gradient case 5 is ``scripts/benchmark_batching.py``):
 
 1. Throughput: problems per second of ``expmap_spline`` (fit plus 100 pose
-   evaluations) and ``min_accel`` (Gauss–Newton, both schemes, and the other
-   solvers at B = 1) over batch sizes, keyframe counts and samples per
-   segment, in float64 and float32, each with its max pose error against a
-   tight reference (solve_bvp at tol 1e-10, first members of the batch).
+   evaluations) and ``min_accel`` (Gauss–Newton, both schemes) over batch
+   sizes, keyframe counts and samples per segment, in float64 and float32,
+   each with its max pose error against a tight reference (hermite m = 64,
+   first members of the batch).
 2. Scaling in samples (``scripts/benchmark_scaling.py``): one problem, m from
    8 to 1024, the fitted exponent of run time against the number of nodes.
 3. Accuracy against time: se3jax at several m against the paper's approach,
@@ -18,6 +18,9 @@ table; the gradient case 5 is ``scripts/benchmark_batching.py``):
 4. Klein (Newton) and a coupled ``LeftInvariant`` metric at the default m.
 6. Memory of a batch of 1024 (n = 5, default m): XLA's buffers and the
    process's peak resident set.
+7. Solvers on one problem: banded Gauss–Newton against the dense jaxopt
+   Levenberg–Marquardt (float64 and float32, m = 4 and 16), Newton and
+   L-BFGS.
 
 Compile time (``jit(...).lower(...).compile()``) is reported apart from run
 time; each run time is the median of several calls after a warm-up, and every
@@ -109,6 +112,10 @@ def measure(fn, kf, repeats):
     c = jax.jit(vf, compiler_options=sj.compiler_options()).lower(kf).compile()
     compile_s = time.perf_counter() - t
     out = jax.block_until_ready(c(kf))  # warm-up
+    if not np.all(np.asarray(out[1])):
+        # A failed solve runs to its iteration cap (float32 jaxopt-lm at
+        # m = 16: 200 iterations, 111 s a call); one timing is enough.
+        repeats = 1
     return compile_s, median_time(lambda: c(kf), repeats), out, c
 
 
@@ -142,7 +149,12 @@ def row(label, fn, B, n, dtype, repeats, **extra):
     sets = sets[:ERR_MEMBERS] if B >= ERR_MEMBERS else sets
     c_s, r_s, out, _ = measure(fn, kf, repeats if B < 1024 else max(2, repeats // 2))
     ref = reference_poses(sets)
-    err = max(pose_error(np.asarray(out[0])[i], ref[i]) for i in range(len(sets)))
+    P = np.asarray(out[0])
+    # A solver that diverged to NaN (reported converged = False) has no error.
+    err = max(
+        pose_error(P[i], ref[i]) if np.all(np.isfinite(P[i])) else np.inf
+        for i in range(len(sets))
+    )
     r = dict(
         label=label,
         B=B,
@@ -192,16 +204,21 @@ def case_throughput(quick, repeats):
         for m in mlist:
             label = f"min_accel GN {scheme} m={m}"
             rows.append(row(label, min_accel_fn(scheme, m), B, n, np.float64, repeats))
-    # Solvers on one problem: banded Gauss–Newton against the dense jaxopt LM.
-    solver_rows = []
-    configs = [
-        (np.float64, m, s) for m in ((4,) if quick else (4, 16)) for s in SOLVERS
-    ]
-    # float32: Gauss–Newton only; jaxopt-lm crashes in float32 with x64 enabled
-    # (its dense Jacobian's jvp gets a float64 tangent), a bug still open.
-    configs += [(np.float32, 4 if quick else 16, "gauss-newton")]
+    return rows
+
+
+def case_solvers(quick, repeats):
+    """Rows of the solver table: each solver on one problem (B = 1, n = 5).
+
+    Banded Gauss–Newton against the dense jaxopt LM (the goal of issue 6) in
+    float64 and float32 at m = 4 and 16; Newton and L-BFGS in float64.
+    """
+    ms = (4,) if quick else (4, 16)
+    configs = [(np.float64, m, s) for m in ms for s in SOLVERS]
+    configs += [(np.float32, m, s) for m in ms for s in ("gauss-newton", "jaxopt-lm")]
+    rows = []
     for dtype, m, solver in configs:
-        solver_rows.append(
+        rows.append(
             row(
                 f"min_accel {solver} hermite m={m}",
                 min_accel_fn("hermite", m, solver),
@@ -213,7 +230,7 @@ def case_throughput(quick, repeats):
                 m=m,
             )
         )
-    return rows, solver_rows
+    return rows
 
 
 def fmt_rows(rows, extra=()):
@@ -400,7 +417,7 @@ def case_memory(quick):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="BENCHMARKS.md")
-    ap.add_argument("--cases", default="1,2,3,4,6")
+    ap.add_argument("--cases", default="1,2,3,4,6,7")
     ap.add_argument("--quick", action="store_true", help="tiny sizes: a smoke test")
     ap.add_argument("--png", default="scripts/accuracy_vs_time.png")
     args = ap.parse_args(argv)
@@ -450,8 +467,7 @@ def main(argv=None):
         ]
         write("Memory: a batch of 1024", lines6)
     if 1 in cases:
-        rows, solver_rows = case_throughput(args.quick, repeats)
-        out["throughput"], out["solvers"] = rows, solver_rows
+        rows = out["throughput"] = case_throughput(args.quick, repeats)
         lines = [
             "Random spatial keyframe sets (end twists, fixed seeds), Park–Brockett, "
             f"certify=False, {EVALS} pose evaluations per problem included. Max pose "
@@ -464,10 +480,21 @@ def main(argv=None):
             "",
             "`vs_expmap`: run time of min_accel over that of expmap_spline on the same "
             "batch (goal ≤ 20).",
-            "",
-            "Solvers on one problem (B = 1, hermite):",
+        ]
+        write("Throughput", lines)
+    if 7 in cases:
+        solver_rows = out["solvers"] = case_solvers(args.quick, repeats)
+        lines = [
+            "Each solver on one problem (B = 1, n = 5, end twists), hermite, "
+            f"Park–Brockett, certify=False, {EVALS} pose evaluations included; "
+            'max pose error against the tight reference as in "Throughput". '
+            "`jaxopt-lm` is jaxopt's Levenberg–Marquardt on the same residual with "
+            "the dense Jacobian (forward mode) and a dense Cholesky solve, "
+            "stopped by the same relative-gradient test. A configuration that "
+            "did not converge is timed once (it runs to the iteration cap, 200).",
             "",
             *fmt_rows(solver_rows),
+            "",
         ]
         for dt in sorted({r["dtype"] for r in solver_rows}):
             for m in sorted({r["m"] for r in solver_rows}):
@@ -478,13 +505,18 @@ def main(argv=None):
                 }
                 if not {"gauss-newton", "jaxopt-lm"} <= set(sub):
                     continue
-                lbfgs = sub.get("lbfgs", {}).get("run_s", float("nan"))
-                lines.append(
+                gn = sub["gauss-newton"]["run_s"]
+                text = (
                     f"- {dt} m = {m}: jaxopt-lm / gauss-newton time "
-                    f"{sub['jaxopt-lm']['run_s'] / sub['gauss-newton']['run_s']:.1f}×, "
-                    f"lbfgs / gauss-newton {lbfgs / sub['gauss-newton']['run_s']:.1f}×."
+                    f"{sub['jaxopt-lm']['run_s'] / gn:.1f}× (goal ≥ 10 at m = 16)"
                 )
-        write("Throughput", lines)
+                for other in ("newton", "lbfgs"):
+                    if other in sub:
+                        text += (
+                            f", {other} / gauss-newton {sub[other]['run_s'] / gn:.1f}×"
+                        )
+                lines.append(text + ".")
+        write("Solvers on one problem", lines)
     if 2 in cases:
         import benchmark_scaling
 

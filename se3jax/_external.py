@@ -3,8 +3,9 @@
 Both work on a flat vector of the free variables, as tangent coordinates
 around the warm start (``g = g₀ exp(δ)``, ``V = V₀ + dV``): the way a JAX user
 would pose the problem by hand. ``"jaxopt-lm"`` builds the dense Jacobian of the
-residual (no banded structure) and is the point of comparison for the banded
-Gauss–Newton; jaxopt is imported here only, so ``import se3jax`` stays quiet.
+residual by forward mode (no banded structure) and solves LM's damped normal
+equations by a dense Cholesky factorisation: the point of comparison for the
+banded Gauss–Newton; jaxopt is imported here only, so ``import se3jax`` stays quiet.
 """
 
 from __future__ import annotations
@@ -97,8 +98,18 @@ def solve_external(
             )(local, p.h)
             return r.reshape(-1)
 
+        # materialize_jac: the dense Jacobian (forward mode) and a Cholesky
+        # solve of the damped normal equations, the dense baseline. jaxopt's
+        # default is matrix-free CG on JᵀJ products instead.
         lm = jaxopt.LevenbergMarquardt(
-            residual, maxiter=max_iters, tol=1e-300, xtol=0.0, gtol=0.0, jit=True
+            residual,
+            maxiter=max_iters,
+            tol=1e-300,
+            xtol=0.0,
+            gtol=0.0,
+            jit=True,
+            materialize_jac=True,
+            solver="cholesky",
         )
         # jaxopt's own stopping tests are absolute; ours (relative gradient) is
         # applied through a custom loop over its update so both solvers stop alike.
@@ -109,6 +120,11 @@ def solve_external(
             gn = jnp.sqrt(jnp.sum(jax.grad(f)(z) ** 2))
             done = gn <= gtol  # tested at the state returned, as for L-BFGS
             z1, s1 = lm.update(z, s)
+            # Under x64 jaxopt's update turns a float32 state into float64
+            # (float64 constants); the loop carry must keep its dtypes.
+            z1, s1 = jax.tree.map(
+                lambda a, b: jnp.asarray(a, jnp.result_type(b)), (z1, s1), (z, s)
+            )
             z1 = z1 * valid
             z, s = jax.tree.map(lambda a, b: jnp.where(done, a, b), (z, s), (z1, s1))
             return z, s, it + (~done).astype(it.dtype), gn

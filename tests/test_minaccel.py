@@ -305,6 +305,21 @@ def test_every_solver_reaches_the_same_optimum():
         )
 
 
+def test_jaxopt_lm_runs_in_float32_under_x64():
+    # jaxopt's LM update promotes a float32 state to float64 when x64 is on
+    # (the suite runs with it); se3jax casts the loop carry back.
+    kf = random_keyframes(24, n=3)
+    kf32 = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), kf)
+    ts = np.linspace(kf.times[0], kf.times[-1], 41)
+    tr = _solve_random(kf32, sj.ParkBrockett(), "jaxopt-lm")
+    ref = _solve_random(kf, sj.ParkBrockett(), "gauss-newton")  # as above
+    assert bool(tr.info["converged"])
+    assert tr.info["energy"].dtype == jnp.float32
+    T = tr.pose(jnp.asarray(ts, jnp.float32))
+    assert T.dtype == jnp.float32
+    np.testing.assert_allclose(T, ref.pose(ts), atol=1e-3)
+
+
 @pytest.mark.parametrize(
     "kwargs, match",
     [
