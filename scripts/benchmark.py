@@ -506,10 +506,18 @@ def main(argv=None):
                 if not {"gauss-newton", "jaxopt-lm"} <= set(sub):
                     continue
                 gn = sub["gauss-newton"]["run_s"]
-                text = (
-                    f"- {dt} m = {m}: jaxopt-lm / gauss-newton time "
-                    f"{sub['jaxopt-lm']['run_s'] / gn:.1f}× (goal ≥ 10 at m = 16)"
-                )
+                lm = sub["jaxopt-lm"]
+                if lm["converged"]:
+                    text = (
+                        f"- {dt} m = {m}: jaxopt-lm / gauss-newton time "
+                        f"{lm['run_s'] / gn:.1f}×" + (" (goal ≥ 10)" if m == 16 else "")
+                    )
+                else:  # no time ratio against a solve that failed
+                    text = (
+                        f"- {dt} m = {m}: jaxopt-lm did not converge (one call "
+                        f"{lm['run_s']:.1f} s); gauss-newton {1e3 * gn:.1f} ms, "
+                        f"converged {sub['gauss-newton']['converged']}"
+                    )
                 for other in ("newton", "lbfgs"):
                     if other in sub:
                         text += (
