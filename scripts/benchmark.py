@@ -105,16 +105,18 @@ def min_accel_fn(
     return fn
 
 
-def measure(fn, kf, repeats):
-    """(compile s, run s, outputs) of ``jit(vmap(fn))`` on the batch ``kf``."""
+def measure(fn, kf, repeats, once_if_failed=False):
+    """(compile s, run s, outputs) of ``jit(vmap(fn))`` on the batch ``kf``.
+
+    ``once_if_failed``: time a batch that did not converge once, not
+    ``repeats`` times (it runs to its iteration cap).
+    """
     vf = jax.vmap(fn)
     t = time.perf_counter()
     c = jax.jit(vf, compiler_options=sj.compiler_options()).lower(kf).compile()
     compile_s = time.perf_counter() - t
     out = jax.block_until_ready(c(kf))  # warm-up
-    if not np.all(np.asarray(out[1])):
-        # A failed solve runs to its iteration cap (float32 jaxopt-lm at
-        # m = 16: 200 iterations, 111 s a call); one timing is enough.
+    if once_if_failed and not np.all(np.asarray(out[1])):
         repeats = 1
     return compile_s, median_time(lambda: c(kf), repeats), out, c
 
@@ -144,10 +146,11 @@ def reference_poses(sets):
     return np.stack(out)
 
 
-def row(label, fn, B, n, dtype, repeats, **extra):
+def row(label, fn, B, n, dtype, repeats, once_if_failed=False, **extra):
     kf, sets = keyframe_batch(B, n, dtype, seed=100 * n)
     sets = sets[:ERR_MEMBERS] if B >= ERR_MEMBERS else sets
-    c_s, r_s, out, _ = measure(fn, kf, repeats if B < 1024 else max(2, repeats // 2))
+    reps = repeats if B < 1024 else max(2, repeats // 2)
+    c_s, r_s, out, _ = measure(fn, kf, reps, once_if_failed)
     ref = reference_poses(sets)
     P = np.asarray(out[0])
     # A solver that diverged to NaN (reported converged = False) has no error.
@@ -226,6 +229,7 @@ def case_solvers(quick, repeats):
                 3 if quick else 5,
                 dtype,
                 repeats,
+                once_if_failed=True,
                 solver=solver,
                 m=m,
             )
@@ -491,7 +495,7 @@ def main(argv=None):
             "`jaxopt-lm` is jaxopt's Levenberg–Marquardt on the same residual with "
             "the dense Jacobian (forward mode) and a dense Cholesky solve, "
             "stopped by the same relative-gradient test. A configuration that "
-            "did not converge is timed once (it runs to the iteration cap, 200).",
+            "did not converge is timed once (it ran to the iteration cap, 200, or to a NaN).",
             "",
             *fmt_rows(solver_rows),
             "",
@@ -519,10 +523,12 @@ def main(argv=None):
                         f"converged {sub['gauss-newton']['converged']}"
                     )
                 for other in ("newton", "lbfgs"):
-                    if other in sub:
+                    if other in sub and sub[other]["converged"]:
                         text += (
                             f", {other} / gauss-newton {sub[other]['run_s'] / gn:.1f}×"
                         )
+                    elif other in sub:
+                        text += f", {other} did not converge"
                 lines.append(text + ".")
         write("Solvers on one problem", lines)
     if 2 in cases:

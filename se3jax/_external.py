@@ -91,12 +91,18 @@ def solve_external(
         import jaxopt
 
         def residual(z):
+            # Under x64 jaxopt hands back float64 trial points for a float32
+            # problem (its damping identity is float64): evaluate in z0's dtype.
+            z = z.astype(z0.dtype)
             st = to_state(z)
             local = _windows(p, st)
             r = jax.vmap(
                 lambda loc, h: p.scheme.element_residual(loc, h, p.metric, p.U)
             )(local, p.h)
-            return r.reshape(-1)
+            # The padded slots as residuals of their own: unit Jacobian columns
+            # rather than zero ones, whose damped normal-equation block μI goes
+            # singular when μ underflows. They stay 0 (``z1 * valid``).
+            return jnp.concatenate([r.reshape(-1), jnp.where(valid, 0, z)])
 
         # materialize_jac: the dense Jacobian (forward mode) and a Cholesky
         # solve of the damped normal equations, the dense baseline. jaxopt's
@@ -113,7 +119,9 @@ def solve_external(
         )
         # jaxopt's own stopping tests are absolute; ours (relative gradient) is
         # applied through a custom loop over its update so both solvers stop alike.
-        st = lm.init_state(z0)
+        # jaxopt starts increase_factor as the Python int 2; a float keeps it
+        # from an integer carry (int32 without x64 overflows at its 2³¹ cap).
+        st = lm.init_state(z0)._replace(increase_factor=jnp.asarray(2.0, z0.dtype))
 
         def body(c):
             z, s, it, _ = c
@@ -121,7 +129,8 @@ def solve_external(
             done = gn <= gtol  # tested at the state returned, as for L-BFGS
             z1, s1 = lm.update(z, s)
             # Under x64 jaxopt's update turns a float32 state into float64
-            # (float64 constants); the loop carry must keep its dtypes.
+            # (float64 constants); the loop carry must keep its dtypes. Its
+            # linear solve stays float64 (mixed precision), its residuals not.
             z1, s1 = jax.tree.map(
                 lambda a, b: jnp.asarray(a, jnp.result_type(b)), (z1, s1), (z, s)
             )
@@ -131,7 +140,8 @@ def solve_external(
 
         def cond(c):
             _, _, it, gn = c
-            return (it < max_iters) & ~(gn <= gtol)
+            # A NaN state cannot recover: stop rather than run to the cap.
+            return (it < max_iters) & ~(gn <= gtol) & ~jnp.isnan(gn)
 
         init = (z0, st, jnp.asarray(0, jnp.int32), jnp.asarray(jnp.inf, z0.dtype))
         z, _, it, _ = jax.lax.while_loop(cond, body, init)

@@ -305,6 +305,7 @@ def test_every_solver_reaches_the_same_optimum():
         )
 
 
+@pytest.mark.slow
 def test_jaxopt_lm_runs_in_float32_under_x64():
     # jaxopt's LM update promotes a float32 state to float64 when x64 is on
     # (the suite runs with it); se3jax casts the loop carry back.
