@@ -117,11 +117,12 @@ def solve_external(
             materialize_jac=True,
             solver="cholesky",
         )
-        # jaxopt's own stopping tests are absolute; ours (relative gradient) is
-        # applied through a custom loop over its update so both solvers stop alike.
         # jaxopt starts increase_factor as the Python int 2; a float keeps it
         # from an integer carry (int32 without x64 overflows at its 2³¹ cap).
         st = lm.init_state(z0)._replace(increase_factor=jnp.asarray(2.0, z0.dtype))
+
+        # jaxopt's own stopping tests are absolute; ours (relative gradient) is
+        # applied through a custom loop over its update so both solvers stop alike.
 
         def body(c):
             z, s, it, _ = c
