@@ -34,3 +34,15 @@ def test_hotpath_benchmark_writes_its_section(tmp_path):
         rows = [r for r in text.splitlines() if r.startswith(f"| {dtype} | 1 | 4 |")]
         assert len(rows) == 1 and rows[0].endswith("| 100% |")
     assert "| linearisation |" in text
+
+
+@pytest.mark.slow
+def test_compile_benchmark_writes_its_section(tmp_path):
+    out = tmp_path / "B.md"
+    load("benchmark_compile").main(["--quick", "--out", str(out)])
+    text = out.read_text()
+    assert "## Compile time: where it goes" in text and "Machine:" in text
+    rows = [r for r in text.splitlines() if r.startswith("| se3jax's options")]
+    assert len(rows) == 1 and rows[0].endswith("| 100% |")
+    trace, lower, xla = (float(c) for c in rows[0].split("|")[3:6])
+    assert min(trace, lower, xla) > 0
