@@ -5,14 +5,14 @@ Usage: python scripts/benchmark_compile.py [--out BENCHMARKS.md] [--quick]
 One configuration, the default one of issue 6's compile goal: a batch of 64
 random spatial keyframe sets (n = 5, end twists, Park–Brockett), hermite m = 4,
 Gauss–Newton, float64, 100 poses sampled per problem, under
-``jax.jit(jax.vmap(...))``. Each row compiles it afresh in this process (run it
-without a persistent compilation cache, JAX's default) and splits the first call into JAX's trace, its
-lowering to StableHLO and XLA's compile, with the program's size before and
-after XLA's optimisation (StableHLO operations; fusions, i.e. generated
-kernels) and the run time of the compiled program. Rows: se3jax's compiler
-options (``sj.compiler_options()``), JAX's defaults, and LLVM optimisation
-levels 1 and 0 on top of se3jax's options; then the same program with
-``certify=True`` and ``info["is_minimum"]`` an output, so that XLA keeps the
+``jax.jit(jax.vmap(...))``. Each row compiles it afresh in this process
+(the command turns JAX's persistent compilation cache off) and splits the
+first call into JAX's trace, its lowering to StableHLO and XLA's compile, with
+the program's size before and after XLA's optimisation (StableHLO operations;
+fusion instructions) and the run time of the compiled program. Rows: se3jax's
+compiler options (``sj.compiler_options()``), JAX's defaults, and LLVM
+optimisation levels 1 and 0 on top of se3jax's options; then the same program
+with ``certify=True`` and ``info["is_minimum"]`` an output, so that XLA keeps the
 exact Hessian. The ratios compare; absolute times depend on the machine.
 """
 
@@ -32,7 +32,7 @@ jax.config.update("jax_enable_x64", True)
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 from _bench_md import machine, median_time, write_section  # noqa: E402
-from benchmark import keyframe_batch, sample_times  # noqa: E402
+from benchmark import keyframe_batch, min_accel_fn  # noqa: E402
 
 import se3jax as sj  # noqa: E402
 
@@ -40,13 +40,8 @@ TITLE = "Compile time: where it goes"
 
 
 def program(certify):
-    def fn(kf):
-        tr = sj.min_accel(kf, sj.ParkBrockett(), certify=certify)
-        out = (tr.pose(sample_times(kf)), tr.info["converged"])
-        # Without an output that reads it, XLA drops the certificate.
-        return out + ((tr.info["is_minimum"],) if certify else ())
-
-    return jax.vmap(fn)
+    # With certify, the certificate is an output (else XLA drops the Hessian).
+    return jax.vmap(min_accel_fn(certify=certify))
 
 
 def measure(certify, options, kf, repeats):
@@ -60,8 +55,10 @@ def measure(certify, options, kf, repeats):
     t2 = time.perf_counter()
     compiled = lowered.compile()
     t3 = time.perf_counter()
-    n_ops = sum(1 for line in lowered.as_text().splitlines() if " = " in line)
-    n_fusions = len(re.findall(r"\bfusion\(", compiled.as_text()))
+    n_ops = sum(
+        1 for line in lowered.as_text().splitlines() if re.match(r"\s*%\S+ = ", line)
+    )
+    n_fusions = len(re.findall(r"\bfusion\(", compiled.as_text() or ""))
     out = jax.block_until_ready(compiled(kf))  # warm-up
     run = median_time(lambda: compiled(kf), repeats)
     conv = float(np.mean(np.asarray(out[1])))
@@ -73,17 +70,19 @@ def main(argv=None):
     ap.add_argument("--out", default="BENCHMARKS.md")
     ap.add_argument("--quick", action="store_true", help="B = 2, one row: a smoke test")
     args = ap.parse_args(argv)
-    if jax.config.jax_compilation_cache_dir:
-        # JAX decides once per process whether to use it; a hit is not a compile.
-        print(
-            "warning: a persistent compilation cache is configured; XLA times "
-            "may be cache reads",
-            file=sys.stderr,
-        )
     B = 2 if args.quick else 64
     kf, _ = keyframe_batch(B, 5, seed=900)
     base = sj.compiler_options()
-    jax.jit(program(False)).trace(kf)  # untimed: first-use costs of JAX itself
+    jax.jit(program(False)).trace(kf).lower()  # untimed: JAX's first-use costs
+    env = []
+    if jax.config.jax_enable_compilation_cache and jax.config.jax_compilation_cache_dir:
+        # JAX decides once per process whether to use it: a hit is not a compile.
+        env.append("a persistent compilation cache is on, XLA times may be cache reads")
+    if os.environ.get("XLA_FLAGS"):
+        # They apply under every row, "JAX's defaults" included.
+        env.append(f"XLA_FLAGS={os.environ['XLA_FLAGS']}")
+    for w in env:
+        print("warning:", w, file=sys.stderr)
     rows = [("se3jax's options (`sj.compiler_options()`)", False, base)]
     if not args.quick:
         rows += [
@@ -106,9 +105,13 @@ def main(argv=None):
         "",
         f"`jax.jit(jax.vmap(min_accel))` over B = {B} spatial problems (n = 5, "
         "hermite m = 4, Gauss–Newton, float64, 100 poses sampled per problem), "
-        "each row compiled afresh in one process, no persistent cache. Trace: "
+        "each row compiled afresh in one process, "
+        + ("; ".join(env) if env else "no persistent cache, no XLA_FLAGS")
+        + ". Trace: "
         "Python to jaxpr; lower: jaxpr to StableHLO; XLA: StableHLO to machine "
-        "code. Fusions: kernels in XLA's optimised program.",
+        "code. Fusions: fusion instructions in XLA's optimised program. The "
+        "bullets under the table in BENCHMARKS.md are written by hand from this "
+        "run and the one-off runs they name; rerunning the command replaces them.",
         "",
         "| XLA options | certify | trace (s) | lower (s) | XLA compile (s) "
         "| StableHLO ops | fusions | run (ms) | converged |",
@@ -127,4 +130,6 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
+    # Time real compiles: JAX reads this once, at its first compile.
+    jax.config.update("jax_enable_compilation_cache", False)
     main()

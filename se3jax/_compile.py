@@ -3,15 +3,15 @@
 The Gauss–Newton linearisation is a long chain of small element-wise
 operations (cross products, Taylor coefficients, their forward-mode
 derivatives), which XLA fuses into large loop kernels. On CPU, XLA's newer
-MLIR fusion emitters take about twice as long to compile such kernels as the
+MLIR fusion emitters take 1.6–1.8x as long to compile such kernels as the
 classic elemental emitter (measured, n = 5, Gauss–Newton, hermite: one
 configuration compiles in 17–19 s instead of 27–33 s,
 ``scripts/benchmark_hotpath.py``; XLA's part of a B = 64 batch 32 s instead of
 50–57 s, ``scripts/benchmark_compile.py``). The code they produce runs 12–18%
 faster in that batch (644–686 against 779–783 ms), so the classic emitter pays
-off for a program compiled for a few calls, JAX's defaults for one called
-hundreds of times. se3jax compiles its own entry points (eager calls) with the
-classic emitter.
+off for a program called up to about 130–270 times (the compile time saved
+over the run time lost, in that batch), JAX's defaults for one called more.
+se3jax compiles its own entry points (eager calls) with the classic emitter.
 
 The options apply only to a computation se3jax compiles itself (an eager call
 of :func:`se3jax.min_accel`). A user who jits a function around se3jax (for

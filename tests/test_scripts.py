@@ -44,5 +44,8 @@ def test_compile_benchmark_writes_its_section(tmp_path):
     assert "## Compile time: where it goes" in text and "Machine:" in text
     rows = [r for r in text.splitlines() if r.startswith("| se3jax's options")]
     assert len(rows) == 1 and rows[0].endswith("| 100% |")
-    trace, lower, xla = (float(c) for c in rows[0].split("|")[3:6])
+    cells = rows[0].split("|")
+    trace, lower, xla = (float(c) for c in cells[3:6])
+    n_ops, n_fusions = (int(c) for c in cells[6:8])
     assert min(trace, lower, xla) > 0
+    assert n_ops > 1000 and n_fusions > 10  # the counts still parse the texts
