@@ -75,3 +75,25 @@ def at_top_level() -> bool:
         return bool(core.trace_state_clean())
     except Exception:  # a moved private API: be conservative
         return False
+
+
+def entry_jit(fn, **jit_kwargs):
+    """``jax.jit(fn)`` that compiles with :func:`compiler_options` when called eagerly.
+
+    An eager call (outside every transformation) compiles one program with
+    se3jax's options instead of dispatching operation by operation; inside a
+    user's trace it is a plain nested jit (JAX takes options only at the top
+    level). Both variants are built on first use: probing the options starts a
+    backend, importing must not.
+    """
+    variants = {}
+
+    @functools.wraps(fn)
+    def call(*args, **kwargs):
+        top = at_top_level()
+        if top not in variants:
+            options = compiler_options() if top else None
+            variants[top] = jax.jit(fn, compiler_options=options, **jit_kwargs)
+        return variants[top](*args, **kwargs)
+
+    return call

@@ -140,38 +140,45 @@ def _solve_impl(
         W = metric.matrix().astype(dtype)
         U = residual_factor(W) if solver in _MINIMISERS else None
         p = problem(kf, metric, U)
-        # Energy scale for the stopping test (|W| so that it is positive for Klein).
-        S = energy(problem(kf, _abs_metric(metric)), state0)
-        # The decrement predicts the energy still to be gained; near one ulp of
-        # the energy it is rounding noise: measured from 2e-18·S (193 nodes) up
-        # to 0.7 eps·S (n = 4, default m), where one more or one fewer iteration was
-        # decided by the order of a sum (padded against unpadded batches). So
-        # the test is tol² relative, floored at 32 eps, clear of that noise;
-        # the polishing step at convergence restores full accuracy.
+        # The stopping test: decrement ≤ (tol² + 32 eps) · S, S the warm
+        # start's energy under |W| (positive for Klein too). The decrement
+        # predicts the energy still to be gained; within an ulp or so of the
+        # energy it is the order of a sum, hence the 32 eps floor (the
+        # polishing step at convergence restores full accuracy).
         fi = jnp.finfo(dtype)
-        thr = (tol * tol + 32 * fi.eps) * (S + fi.tiny) + _rounding_energy(
-            kf, metric, t_nodes
-        )
+        floor = _rounding_energy(kf, metric, t_nodes)
+        if metric.definite is True or (
+            solver in _MINIMISERS and not isinstance(metric, Klein)
+        ):
+            S = None  # |W| = W: the loop's first evaluation is S
+        else:
+            S = energy(problem(kf, _abs_metric(metric)), state0)
+
+        def threshold(E0):
+            scale = E0 if S is None else S
+            return (tol * tol + 32 * fi.eps) * (scale + fi.tiny) + floor
+
         blocks = None
         if solver == "gauss-newton":
-            state, info, _ = gauss_newton(p, state0, nn, max_iters, thr)
+            state, info, _ = gauss_newton(p, state0, nn, max_iters, threshold)
         elif solver == "newton":
-            state, info, blocks = newton(p, state0, nn, max_iters, thr)
+            state, info, blocks = newton(p, state0, nn, max_iters, threshold)
         else:
             from se3jax._external import solve_external
 
             state, info = solve_external(p, state0, nn, max_iters, tol, solver)
+            info["warm_start_energy"] = energy(p, state0)
+            info["energy"] = energy(p, state)
         hessian = None  # the exact Hessian at the returned state, if formed
         if certify and blocks is None:
             _, D, Ls, _ = _newton_linearize(p, state, nn)
             hessian = blocks = (D, Ls)
         if blocks is not None:
-            # (Newton's blocks are its last linearisation's, one polishing
-            # step from `state`: good for the inertia, not for gradients.)
+            # (Newton's blocks are at `state`, or one polishing step from it:
+            # good for the inertia, not for gradients.)
             n_pos, n_neg, n_zero = hessian_inertia(p, state, nn, blocks)
             info["inertia"] = jnp.stack([n_pos, n_neg, n_zero])
             info["is_minimum"] = (n_neg == 0) & (n_zero == 0)
-        info["warm_start_energy"] = energy(p, state0)
         return state, info, hessian
 
     if batch_chunk is not None:
@@ -182,8 +189,31 @@ def _solve_impl(
     solve = implicit_solution(run, problem, anchor, scheme, nn)
     state, info = solve(kf, metric, tol)
     info = dict(info)
-    info["energy"] = energy(problem(kf, metric), state)
+    info["energy"] = _solution_energy(problem, kf, metric, state, info["energy"])
     return scheme.trajectory(state, node_times(kf.times, m), info, kf)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _solution_energy(problem, kf, metric, state, value):
+    """The energy at ``state``, ``value`` (the solver's own evaluation of it).
+
+    Its derivative is that of ``energy(problem(kf, metric), state)``, so the
+    energy kernel is traced only where the energy is differentiated.
+    """
+    del problem, kf, metric, state
+    return value
+
+
+@_solution_energy.defjvp
+def _solution_energy_jvp(problem, primals, tangents):
+    kf, metric, state, value = primals
+    dkf, dmetric, dstate, _ = tangents
+    _, de = jax.jvp(
+        lambda k, m, s: energy(problem(k, m), s),
+        (kf, metric, state),
+        (dkf, dmetric, dstate),
+    )
+    return value, de
 
 
 @functools.cache
@@ -214,7 +244,7 @@ def min_accel(
     solver: str | None = None,
     max_iters: int | None = None,
     tol: float | None = None,
-    certify: bool = True,
+    certify: bool = False,
     checks: str = "raise",
     batch_chunk: int | None = None,
 ):
@@ -243,10 +273,10 @@ def min_accel(
             Newton ``|g||H⁻¹g|``, is below ``tol² + 32 eps`` times the warm start's
             energy under |W| (default tol 1e-9 in float64, 1e-3 in float32).
         certify: compute the inertia of the exact Hessian at the solution
-            (``info["inertia"]``, ``info["is_minimum"]``; static). Newton gets it
-            for free; for the other solvers it costs one Hessian evaluation and
-            roughly doubles the compile time, so pass False where it is not needed.
-
+            (``info["inertia"]``, ``info["is_minimum"]``; static; default
+            False). Newton reports them always; for the other solvers they
+            cost one exact-Hessian evaluation, a program several times the
+            size of the default solve (BENCHMARKS.md).
     Returns:
         a :class:`Trajectory` through every keyframe and every solved node, with
         ``info``: ``iterations``, ``converged`` (the stopping test really passed),

@@ -27,15 +27,21 @@ _V3 = Float[Array, "*b 3"]
 _V6 = Float[Array, "*b 6"]
 
 
+@jax.jit
 def cross(a: _V3, b: _V3) -> _V3:
-    """``a × b`` over the last axis, element-wise (fuses into its neighbours).
+    """``a × b`` over the last axis, broadcasting, as cyclic shifts.
 
-    ``jnp.cross`` is a jitted function, so it is traced once per shape and the
-    compiled program holds one copy per shape: a hand-written stack of
-    component products (the same arithmetic) made tracing 1.6x and
-    compiling 1.8x slower, with no gain at run time.
+    ``(a₁b₂ − a₂b₁)`` with ``aₖ`` the components shifted by k: four
+    concatenations and three element-wise operations, which fuse into their
+    neighbours (``jnp.cross`` lowers to about 50 slices, squeezes and
+    broadcasts per call). A jit, so each shape is traced once.
     """
-    return jnp.cross(a, b)
+    a, b = jnp.broadcast_arrays(a, b)
+
+    def shift(x, k):
+        return jnp.concatenate([x[..., k:], x[..., :k]], -1)
+
+    return shift(a, 1) * shift(b, 2) - shift(a, 2) * shift(b, 1)
 
 
 def rotate(R: Float[Array, "*b 3 3"], x: _V3) -> _V3:
@@ -45,9 +51,9 @@ def rotate(R: Float[Array, "*b 3 3"], x: _V3) -> _V3:
 
 def so3_exp_apply(w: _V3, x: _V3) -> _V3:
     """``exp(ŵ) x`` by Rodrigues, without forming the matrix."""
-    t2 = jnp.sum(w * w, -1)[..., None]
+    F = tl.coefficients(jnp.sum(w * w, -1))
     wx = cross(w, x)
-    return x + tl.sinc(t2) * wx + tl.one_minus_cos_over_sq(t2) * cross(w, wx)
+    return x + F[..., 0:1] * wx + F[..., 1:2] * cross(w, wx)
 
 
 def _q_apply(w, v, a, c, d, e):
@@ -72,16 +78,18 @@ def _q_apply(w, v, a, c, d, e):
 
 
 def _coefs(w):
-    t2 = jnp.sum(w * w, -1)[..., None]
-    return t2, tl.one_minus_cos_over_sq(t2), tl.sin_residual_over_cube(t2)
+    # (θ², F_2, F_3, F_4, coef_e), each (..., 1): one evaluation of the family.
+    t2 = jnp.sum(w * w, -1)
+    F = tl.coefficients(t2)
+    e = tl.coef_e_from(F)[..., None]
+    return t2[..., None], F[..., 1:2], F[..., 2:3], F[..., 3:4], e
 
 
 def dexp_apply(xi: _V6, eta: _V6) -> _V6:
     """``Φ(ξ) η`` (equals ``se3jax.dexp(xi) @ eta``); broadcasts over leading axes."""
     w, v = xi[..., :3], xi[..., 3:]
     a, u = eta[..., :3], eta[..., 3:]
-    t2, b, c = _coefs(w)
-    d, e = tl.coef_d(t2), tl.coef_e(t2)
+    _, b, c, d, e = _coefs(w)
 
     def jr(x):
         wx = cross(w, x)
@@ -94,8 +102,8 @@ def dexp_inv_apply(xi: _V6, eta: _V6) -> _V6:
     """``Φ(ξ)⁻¹ η`` (equals ``se3jax.dexp_inv(xi) @ eta``): ``Φ⁻¹ = [[J⁻¹, 0], [−J⁻¹QJ⁻¹, J⁻¹]]``."""
     w, v = xi[..., :3], xi[..., 3:]
     a, u = eta[..., :3], eta[..., 3:]
-    t2, _, c = _coefs(w)
-    d, e, k = tl.coef_d(t2), tl.coef_e(t2), tl.coef_k(t2)
+    t2, _, c, d, e = _coefs(w)
+    k = tl.coef_k(t2)
 
     def jinv(x):
         wx = cross(w, x)

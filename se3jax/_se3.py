@@ -96,8 +96,8 @@ def exp(xi: Float[Array, "*b 6"]) -> Float[Array, "*b 4 4"]:
     t2 = sq_norm(w)
     W = skew(w)
     W2 = W @ W
-    b = tl.one_minus_cos_over_sq(t2)[..., None, None]
-    c = tl.sin_residual_over_cube(t2)[..., None, None]
+    F = tl.coefficients(t2)[..., None, None, :]
+    b, c = F[..., 1], F[..., 2]
     R = so3_exp(w)
     V = eye_like(w) + b * W + c * W2
     return _compose(R, jnp.einsum("...ij,...j->...i", V, v))
@@ -158,9 +158,9 @@ def _jacobian_parts(xi: Array):
     t2 = sq_norm(w)
     W, Vh = skew(w), skew(v)
     W2 = W @ W
-    ex = lambda f: f(t2)[..., None, None]  # noqa: E731
-    b, c = ex(tl.one_minus_cos_over_sq), ex(tl.sin_residual_over_cube)
-    d, e, k = ex(tl.coef_d), ex(tl.coef_e), ex(tl.coef_k)
+    F = tl.coefficients(t2)[..., None, None, :]
+    b, c, d, e = F[..., 1], F[..., 2], F[..., 3], tl.coef_e_from(F)
+    k = tl.coef_k(t2)[..., None, None]
     eye = eye_like(w)
     Jr = eye - b * W + c * W2
     Jr_inv = eye + 0.5 * W + k * W2

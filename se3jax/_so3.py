@@ -57,9 +57,8 @@ def so3_exp(w: Float[Array, "*b 3"]) -> Float[Array, "*b 3 3"]:
     """Rodrigues: ``exp(ŵ) = I + (sin θ/θ) ŵ + ((1 − cos θ)/θ²) ŵ²``."""
     t2 = sq_norm(w)
     W = skew(w)
-    a = tl.sinc(t2)[..., None, None]
-    b = tl.one_minus_cos_over_sq(t2)[..., None, None]
-    return eye_like(w) + a * W + b * (W @ W)
+    F = tl.coefficients(t2)[..., None, None, :]
+    return eye_like(w) + F[..., 0] * W + F[..., 1] * (W @ W)
 
 
 def quat_from_matrix(R: Float[Array, "*b 3 3"]) -> Float[Array, "*b 4"]:

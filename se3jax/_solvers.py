@@ -214,248 +214,239 @@ def _damp(D, mu):
 
 
 class _Carry(NamedTuple):
-    state: object
-    E: Array  # energy at the last linearisation
-    dec: Array  # |gᵀ step| there
-    gnorm: Array  # |g| there
-    it: Array  # steps taken
-    converged: Array
-    stalled: Array
-    g: Array  # gradient at the last linearisation (secant pairs)
-    step: Array  # the step taken from there
+    state: object  # the accepted point x
+    E: Array  # energy at x
+    value: Array  # merit at x (the energy, or ½|∇J|² for Newton)
+    g: Array  # gradient at x
+    step: Array  # the full step (search direction) from x
+    dec: Array  # decrement at x (the stopping test's quantity)
+    ok: Array  # the step is finite
     S: Array  # (MEMORY, N, b) secant steps, newest first
     Y: Array  # (MEMORY, N, b) gradient changes along them
     rho: Array  # (MEMORY,) 1 / sᵀy, 0 for an empty slot
-    D: Array  # banded matrix of the last linearisation (masked)
+    D: Array  # banded matrix at x (masked, undamped)
     Ls: list
-    history: Array  # (max_iters + 1,) energy at each linearisation, NaN after
+    alpha: Array  # length of the next trial along `step`
+    trials: Array  # trials of the current line search so far
+    it: Array  # accepted steps
+    first: Array  # nothing evaluated yet: the next trial is x itself
+    polish: Array  # the stopping test passed: the next trial is the polishing step
+    converged: Array
+    stalled: Array
+    done: Array
+    thr: Array  # stopping threshold (set from the first evaluation)
+    E0: Array  # energy at the warm start
+    history: Array  # (max_iters + 1,) energy at each accepted point, NaN after
 
 
-def _run(p, state0, num_nodes, max_iters, thr, linearize, spd, merit_is_grad):
-    """Shared loop: linearise; stop if the decrement passes; else solve, backtrack, step.
+_MAX_TRIALS = 31  # line-search trials per step: steps down to 2⁻³⁰ of the full one
 
-    ``converged`` means the stopping test passed at the last linearisation;
-    the state returned is that point plus its full step when the step does not
-    raise the merit (it only improves it), else the tested point itself. One
-    linearisation per iteration (a single copy in the compiled graph).
+
+def _run(p, state0, num_nodes, max_iters, threshold, linearize, newton_merit):
+    """One loop for Gauss–Newton and Newton: each pass evaluates one trial point.
+
+    A pass retracts the accepted point x along its step by the current trial
+    length and linearises there (energy, banded matrix, gradient): the
+    linearisation is the only element kernel in the loop, traced once, and an
+    accepted trial's linearisation is the next iteration's, so a step accepted
+    at full length costs one kernel evaluation. The first pass evaluates the
+    warm start itself (a zero step). A rejected trial halves the length (Armijo
+    on the merit); after ``_MAX_TRIALS`` the secant pairs are dropped and the
+    plain step retried, then the run counts as stalled. Once the decrement at x
+    passes the test, one more pass evaluates the full step from x and takes it
+    if it does not raise the merit (the polishing step), and the loop ends.
+
+    Args:
+        threshold: ``threshold(E0) -> thr``, the stopping threshold from the
+            warm start's energy.
+        linearize: ``x -> (E, D, Ls, g)``, masked banded blocks.
+        newton_merit: Newton (merit ½|g|², indefinite LDLᵀ solve, no secant
+            pairs) instead of Gauss–Newton (merit E, Cholesky, secant pairs).
+
+    Returns:
+        ``(state, info, (D, Ls))``, the blocks at the returned state except
+        after a polishing step (then at the point before it).
     """
-    eps = jnp.finfo(_dtype(p)).eps
     dtype = _dtype(p)
-    # The linearisation and the merit as inner jits: under vmap, batching the
-    # while loops re-batches their bodies several times (a fixpoint over which
-    # carries are batched, then once more); an inner jit's batched jaxpr is
-    # cached, so each is batched once. (Compiled the same: XLA inlines it.)
-    linearize = jax.jit(linearize)
+    eps = jnp.finfo(dtype).eps
+    b = p.scheme.nvar
+    mem = 0 if newton_merit else MEMORY
 
-    @jax.jit
-    def merit(state):
-        if merit_is_grad:  # ½|∇J|² (Newton: the direction descends on it)
-            _, _, _, g = _newton_linearize(p, state, num_nodes, with_hessian=False)
-            return 0.5 * jnp.sum(g * g)
-        if p.U is None:
-            return energy(p, state)
-        local = _windows(p, state)
-        r = jax.vmap(lambda loc, h: p.scheme.element_residual(loc, h, p.metric, p.U))(
-            local, p.h
-        )
-        return jnp.sum(r * r)
-
-    def body(c):
-        Eval, D, Ls, g = linearize(c.state)
-        if merit_is_grad:
-            step, ok = _solve(_damp(D, 100 * eps), Ls, -g, spd)
-            S, Y, rho = c.S, c.Y, c.rho
+    def direction(D, Ls, g, S, Y, rho):
+        if newton_merit:
+            step, ok = _solve(_damp(D, 100 * eps), Ls, -g, False)
         else:
-            # Gauss–Newton with a curvature correction: JᵀJ misses the
-            # residual's own curvature Σ rᵢ∇²rᵢ, which on large-residual
-            # problems cancels most of JᵀJ along a few directions; there
-            # plain Gauss–Newton converges linearly at rate up to 0.97
-            # (measured: 198 iterations). Secant pairs (step, change of the
-            # gradient) of the last iterations correct JᵀJ along exactly
-            # those directions (L-BFGS with (JᵀJ)⁻¹ as the initial inverse):
-            # 8 iterations on that problem. Where JᵀJ is close to the
-            # Hessian the pairs nearly agree with it and change little.
-            y = g - c.g
-            sy = jnp.sum(c.step * y)
-            # A pair above the energy's rounding, with positive curvature,
-            # and never the pair of the first step: that step, out of the
-            # warm start, is long, and its pair averages the curvature over a
-            # nonlinear stretch. On fine meshes, where JᵀJ is already a good
-            # model, keeping every pair cost 16 iterations at m = 512 and 44
-            # at m = 1024 (3 for plain Gauss–Newton); without the first pair
-            # 3 and 4. (A second gate, keeping a pair only where JᵀJ
-            # overestimates the curvature along its step, sᵀy ≤ sᵀJᵀJs, changed
-            # no iteration count on ParkBrockett problems or fine meshes, but
-            # with a coupled LeftInvariant W, where the residual's curvature
-            # adds to JᵀJ as often as it cancels it, it threw away the pairs
-            # that matter: 17 of 64 random n = 5 sets unconverged at the cap of
-            # 50, against a mean of 29 iterations and 5 over 50 without it.)
-            good = (c.it > 1) & jnp.isfinite(sy) & (sy > 1e2 * eps * jnp.abs(c.E))
-            S = jnp.where(good, jnp.concatenate([c.step[None], c.S[:-1]]), c.S)
-            Y = jnp.where(good, jnp.concatenate([y[None], c.Y[:-1]]), c.Y)
-            rho = jnp.where(
-                good,
-                jnp.concatenate([(1 / jnp.where(good, sy, 1))[None], c.rho[:-1]]),
-                c.rho,
-            )
             psolve, ok = _spd_factor(_damp(D, 100 * eps), Ls)
             step = _secant_direction(psolve, g, S, Y, rho)
-            ok = ok & jnp.all(jnp.isfinite(step))
-            has_pairs = jnp.any(rho > 0)
-        if merit_is_grad:
+        ok = ok & jnp.all(jnp.isfinite(step))
+        if newton_merit:
             # Indefinite H (saddles): gᵀH⁻¹g can vanish far from a stationary
-            # point (planar Klein: g is out of plane, H⁻¹g in plane, so
-            # gᵀH⁻¹g = 0 exactly while |g| = 753). Use its Cauchy–Schwarz
-            # bound |g||H⁻¹g|, which is zero only at a stationary point.
+            # point; its Cauchy–Schwarz bound |g||H⁻¹g| vanishes only at one.
             dec = jnp.sqrt(jnp.sum(g * g) * jnp.sum(step * step))
         else:
-            dec = jnp.abs(jnp.sum(g * step))  # the decrement gᵀH̃⁻¹g
-        gnorm = jnp.sqrt(jnp.sum(g * g))
-        value = 0.5 * jnp.sum(g * g) if merit_is_grad else Eval
-        converged = (dec <= thr) & jnp.isfinite(dec) & jnp.isfinite(Eval)
-        # Armijo backtracking on the energy (GN) or on ½|g|² (Newton); the
-        # GN slope used is half the energy's, which only makes the test laxer.
-        slope = -2 * value if merit_is_grad else -dec
-        # Strictly below `value` as well: near the optimum a trial so short
-        # that the merit does not change at all passed `v <= value + 1e-4·a·slope`
-        # once that right-hand side rounded to `value`, and the step was taken,
-        # counted and moved nothing, every iteration to the cap, without
-        # resetting the secant pairs or reporting a stall. (For Gauss–Newton,
-        # short of the stopping test the predicted decrease is above 16 eps
-        # of the warm start's energy, so a real step lowers it.)
-        armijo = lambda a, v: (v <= value + 1e-4 * a * slope) & (v < value)  # noqa: E731
+            dec = jnp.abs(jnp.sum(g * step))  # gᵀH̃⁻¹g
+        return step, ok, dec
 
-        # The first pass evaluates the full step (a = 1); a single merit call
-        # in the loop body keeps one copy of it in the compiled program.
-        def ls_cond(s):
-            a, v, k = s
-            return (k == 0) | ((k < 31) & ~armijo(a, v) & ~converged)
+    def body(c):
+        trial = p.scheme.retract(c.state, c.alpha * c.step)
+        Et, Dt, Lst, gt = linearize(trial)
+        vt = 0.5 * jnp.sum(gt * gt) if newton_merit else Et
+        vt = jnp.where(jnp.isfinite(vt), vt, jnp.inf)
+        slope = -2 * c.value if newton_merit else -c.dec
+        # Strictly below as well: a trial too short to change the merit must
+        # not count as a step.
+        armijo = (vt <= c.value + 1e-4 * c.alpha * slope) & (vt < c.value) & c.ok
+        # The polishing step may add rounding beyond the merit's sum (1e3
+        # ulps), and for Gauss–Newton up to the stopping tolerance.
+        slack = 1e3 * eps * jnp.abs(c.value) + (0 if newton_merit else c.thr)
+        polish_ok = c.polish & (vt <= c.value + slack) & c.ok
+        search = ~c.first & ~c.polish
+        accept = c.first | (search & armijo)  # a new iterate, linearised
+        last_trial = c.trials + 1 >= _MAX_TRIALS
+        failed = search & ~armijo & (last_trial | ~c.ok)
+        has_pairs = jnp.any(c.rho > 0)
+        reset = failed & has_pairs  # retry the plain step from x
+        stalled = failed & ~has_pairs
 
-        def ls_body(s):
-            a, _, k = s
-            a = jnp.where(k == 0, a, a * 0.5)
-            v = merit(p.scheme.retract(c.state, a * step))
-            return a, jnp.where(jnp.isfinite(v), v, jnp.inf), k + 1
-
-        alpha, v, _ = jax.lax.while_loop(
-            ls_cond, ls_body, (jnp.asarray(1.0, dtype), jnp.asarray(jnp.inf, dtype), 0)
-        )
-        # Converged: the loop stopped after its first pass, so v is the full step's.
-        v1 = v
-        # At convergence the full step is still taken when it does not raise
-        # the merit: the test passed at c.state, and the energy test alone
-        # leaves the state only sqrt(eps)-accurate (fine meshes hit the eps
-        # floor), which finite differences of the solution would see.
-        # (With slack beyond the rounding of the merit's sum, so that rounding
-        # does not decide: 1e3 ulps, plus the stopping tolerance for GN.)
-        slack = 1e3 * eps * jnp.abs(value) + (0 if merit_is_grad else thr)
-        polish = converged & (v1 <= value + slack)
-        take = ok & ((armijo(alpha, v) & ~converged) | polish)
-        new_state = jax.tree.map(
-            lambda a, b: jnp.where(take, a, b),
-            p.scheme.retract(c.state, alpha * step),
-            c.state,
-        )
-        failed = ~converged & ~take
-        if merit_is_grad:
-            stalled = failed
+        it = c.it + (accept & ~c.first)
+        thr = jnp.where(c.first, threshold(Et), c.thr)
+        if newton_merit:
+            S, Y, rho = c.S, c.Y, c.rho
         else:
-            # A nearly flat secant pair can make the corrected step useless
-            # (no sufficient decrease in 31 trials): forget the pairs and
-            # retry from the same point with plain Gauss–Newton before
-            # calling it stalled.
-            stalled = failed & ~has_pairs
-            reset = failed & has_pairs
+            # Secant pair of the step just taken: positive curvature above the
+            # energy's rounding, never the first step's (long, out of the warm
+            # start, its pair averages the curvature over a nonlinear stretch).
+            s = c.alpha * c.step
+            y = gt - c.g
+            sy = jnp.sum(s * y)
+            good = (
+                accept & (it > 1) & jnp.isfinite(sy) & (sy > 1e2 * eps * jnp.abs(c.E))
+            )
+            S = jnp.where(good, jnp.concatenate([s[None], c.S[:-1]]), c.S)
+            Y = jnp.where(good, jnp.concatenate([y[None], c.Y[:-1]]), c.Y)
+            inv = 1 / jnp.where(good, sy, 1)
+            rho = jnp.where(good, jnp.concatenate([inv[None], c.rho[:-1]]), c.rho)
             S, Y, rho = (jnp.where(reset, 0, a) for a in (S, Y, rho))
-        history = c.history.at[c.it].set(Eval)
+
+        # The direction at the (new or same) point: one factorisation per pass.
+        sel = lambda a, b: jax.tree.map(lambda u, v: jnp.where(accept, u, v), a, b)  # noqa: E731
+        D, Ls, g, E = sel((Dt, Lst, gt, Et), (c.D, c.Ls, c.g, c.E))
+        value = jnp.where(accept, vt, c.value)
+        step, ok, dec = direction(D, Ls, g, S, Y, rho)
+        keep_dir = ~(accept | reset)
+        step, ok, dec = (
+            jnp.where(keep_dir, a, b)
+            for a, b in ((c.step, step), (c.ok, ok), (c.dec, dec))
+        )
+        converged = accept & (dec <= thr) & jnp.isfinite(dec) & jnp.isfinite(E)
+
+        state = jax.tree.map(
+            lambda u, v: jnp.where(accept | polish_ok, u, v), trial, c.state
+        )
+        E_out = jnp.where(polish_ok, Et, E)
+        history = jnp.where(accept, c.history.at[it].set(Et), c.history)
+        shorten = search & ~armijo & ~failed
+        alpha = jnp.where(shorten, 0.5 * c.alpha, jnp.ones_like(c.alpha))
+        trials = jnp.where(shorten, c.trials + 1, 0)
+        done = c.polish | stalled | (accept & ~converged & (it >= max_iters))
         return _Carry(
-            new_state,
-            Eval,
-            dec,
-            gnorm,
-            c.it + (take & ~converged),
-            converged,
-            stalled,
-            g,
-            jnp.where(take, alpha * step, 0),
-            S,
-            Y,
-            rho,
-            D,
-            Ls,
-            history,
+            state=state,
+            E=E_out,
+            value=value,
+            g=g,
+            step=step,
+            dec=dec,
+            ok=ok,
+            S=S,
+            Y=Y,
+            rho=rho,
+            D=D,
+            Ls=Ls,
+            alpha=alpha,
+            trials=trials,
+            it=it,
+            first=jnp.zeros_like(c.first),
+            polish=converged,
+            converged=converged | c.converged,
+            stalled=stalled,
+            done=done,
+            thr=thr,
+            E0=jnp.where(c.first, Et, c.E0),
+            history=history,
         )
 
     def cond(c):
-        return (c.it < max_iters) & ~c.converged & ~c.stalled
+        return ~c.done
 
     inf = jnp.asarray(jnp.inf, dtype)
-    # The banded blocks' shapes, without tracing the linearisation a second
-    # time (eval_shape of it doubled the tracing cost of every solver).
-    b = p.scheme.nvar
-    D0 = jnp.zeros((num_nodes, b, b), dtype)
-    Ls0 = [jnp.zeros((num_nodes - k, b, b), dtype) for k in range(1, p.scheme.width)]
+    zeros = jnp.zeros((num_nodes, b), dtype)
+    no = jnp.asarray(False)
     init = _Carry(
         state0,
         inf,
         inf,
+        zeros,
+        zeros,
         inf,
+        jnp.asarray(True),
+        jnp.zeros((mem, num_nodes, b), dtype),
+        jnp.zeros((mem, num_nodes, b), dtype),
+        jnp.zeros((mem,), dtype),
+        jnp.zeros((num_nodes, b, b), dtype),
+        [jnp.zeros((num_nodes - k, b, b), dtype) for k in range(1, p.scheme.width)],
+        jnp.asarray(1.0, dtype),
         jnp.asarray(0, jnp.int32),
-        jnp.asarray(False),
-        jnp.asarray(False),
-        jnp.zeros((num_nodes, b), dtype),
-        jnp.zeros((num_nodes, b), dtype),
-        jnp.zeros((MEMORY if not merit_is_grad else 0, num_nodes, b), dtype),
-        jnp.zeros((MEMORY if not merit_is_grad else 0, num_nodes, b), dtype),
-        jnp.zeros((MEMORY if not merit_is_grad else 0,), dtype),
-        D0,
-        Ls0,
+        jnp.asarray(0, jnp.int32),
+        jnp.asarray(True),
+        no,
+        no,
+        no,
+        no,
+        inf,
+        inf,
         jnp.full((max_iters + 1,), jnp.nan, dtype),
     )
     c = jax.lax.while_loop(cond, body, init)
-    return (
-        c.state,
-        {
-            "iterations": c.it,
-            "converged": c.converged,
-            "energy": c.E,
-            "grad_norm": c.gnorm,
-            "decrement": c.dec,
-            "stalled": c.stalled,
-            "energy_history": c.history,
-        },
-        (c.D, c.Ls),
-    )
+    info = {
+        "iterations": c.it,
+        "converged": c.converged,
+        "energy": c.E,
+        "grad_norm": jnp.sqrt(jnp.sum(c.g * c.g)),
+        "decrement": c.dec,
+        "stalled": c.stalled,
+        "energy_history": c.history,
+        "warm_start_energy": c.E0,
+    }
+    return c.state, info, (c.D, c.Ls)
 
 
-def gauss_newton(p: Problem, state0, num_nodes: int, max_iters: int, thr):
+def gauss_newton(p: Problem, state0, num_nodes: int, max_iters: int, threshold):
     """Gauss–Newton with a secant curvature correction, a banded solve and Armijo backtracking.
 
     The direction is ``−H̃⁻¹g``, ``H̃`` the L-BFGS update of ``JᵀJ`` by the
-    last ``MEMORY`` accepted (step, gradient change) pairs, a pair accepted
-    where its curvature ``sᵀy`` is positive, and never the first step's
-    (long, out of the warm start): close to plain Gauss–Newton where ``JᵀJ`` models the Hessian
-    well, and much faster than it where the residual's own curvature cancels
-    much of ``JᵀJ``. If a corrected step finds
-    no sufficient decrease, the pairs are dropped and plain Gauss–Newton is
-    tried from the same point before the run counts as stalled. A step is
-    taken only if it decreases the energy (sufficient decrease along the
-    direction; the polishing step at convergence may add rounding). Stops
-    when the decrement ``gᵀH̃⁻¹g`` falls below ``thr``.
+    last ``MEMORY`` accepted (step, gradient change) pairs of positive
+    curvature, never the first step's: close to plain Gauss–Newton where
+    ``JᵀJ`` models the Hessian well, much faster where the residual's own
+    curvature cancels part of it. If a corrected step finds no sufficient
+    decrease, the pairs are dropped and the plain step is tried from the same
+    point before the run counts as stalled. Every step taken decreases the
+    energy (the polishing step at convergence may add rounding). Stops when
+    the decrement ``gᵀH̃⁻¹g`` is at most ``threshold(E0)``.
     """
     lin = lambda s: _gn_linearize(p, s, num_nodes)  # noqa: E731
-    return _run(p, state0, num_nodes, max_iters, thr, lin, True, False)
+    return _run(p, state0, num_nodes, max_iters, threshold, lin, False)
 
 
-def newton(p: Problem, state0, num_nodes: int, max_iters: int, thr):
+def newton(p: Problem, state0, num_nodes: int, max_iters: int, threshold):
     """Newton's method on ∇J = 0 with the exact banded Hessian (LDLᵀ, indefinite ok).
 
-    Globalised by backtracking on the merit ``½|∇J|²`` (the Newton direction is a
-    descent direction for it), so it converges to stationary points, saddles of
-    the indefinite Klein energy included.
+    Globalised by backtracking on the merit ``½|∇J|²`` (the Newton direction
+    descends on it), so it converges to stationary points, saddles of the
+    indefinite Klein energy included. Stops when ``|g||H⁻¹g|`` is at most
+    ``threshold(E0)``.
     """
     lin = lambda s: _newton_linearize(p, s, num_nodes)  # noqa: E731
-    return _run(p, state0, num_nodes, max_iters, thr, lin, False, True)
+    return _run(p, state0, num_nodes, max_iters, threshold, lin, True)
 
 
 def hessian_inertia(p: Problem, state, num_nodes: int, blocks=None):

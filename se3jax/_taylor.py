@@ -31,8 +31,13 @@ and third derivatives are accurate to 5e-12 where autodiff of the direct
 formulas lost 1.5e-3 near the switch (float32: 2e-5 against 170%).
 Members past ``F_4`` occur only in derivatives; they are a 14-term Taylor
 polynomial up to θ = 4, above which the upward recurrence
-``F_{n+2} = (1/n! − F_n)/s`` from ``F_1``, ``F_2`` is stable. Each function is
-also a ``jax.jit``: traced once per shape however often a trace calls it.
+``F_{n+2} = (1/n! − F_n)/s`` from ``F_1``, ``F_2`` is stable.
+
+One evaluation per angle: :func:`family_upto` returns ``F_1 … F_K`` together
+(one sine, one cosine, one vector Horner), and its derivative is the same
+function with ``K + 2`` members, so a closed form that needs four coefficients
+and their derivatives of any order evaluates the family once per angle and
+derivative order. The named functions are its members.
 """
 
 from __future__ import annotations
@@ -42,13 +47,16 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 __all__ = [
+    "FAMILY_SIZE",
     "coef_d",
     "coef_e",
     "coef_k",
     "family",
+    "family_upto",
     "one_minus_cos_over_sq",
     "sin_residual_over_cube",
     "sinc",
@@ -83,58 +91,6 @@ def _branch(t2: Array, direct, coefs: tuple[float, ...]) -> Array:
     return jnp.where(small, _poly(t2, coefs), direct(t_safe))
 
 
-def sinc(t2: Float[Array, "*b"]) -> Float[Array, "*b"]:
-    """``sin θ / θ`` as a function of ``θ²``."""
-    return _branch(
-        t2,
-        lambda t: jnp.sin(t) / t,
-        (1.0, -1 / 6, 1 / 120, -1 / 5040, 1 / 362880, -1 / 39916800),
-    )
-
-
-def one_minus_cos_over_sq(t2: Float[Array, "*b"]) -> Float[Array, "*b"]:
-    """``(1 − cos θ) / θ²`` as a function of ``θ²``."""
-    return _branch(
-        t2,
-        lambda t: (1 - jnp.cos(t)) / (t * t),
-        (1 / 2, -1 / 24, 1 / 720, -1 / 40320, 1 / 3628800, -1 / 479001600),
-    )
-
-
-def sin_residual_over_cube(t2: Float[Array, "*b"]) -> Float[Array, "*b"]:
-    """``(θ − sin θ) / θ³`` as a function of ``θ²``."""
-    return _branch(
-        t2,
-        lambda t: (t - jnp.sin(t)) / (t * t * t),
-        (1 / 6, -1 / 120, 1 / 5040, -1 / 362880, 1 / 39916800, -1 / 6227020800),
-    )
-
-
-def coef_d(t2: Float[Array, "*b"]) -> Float[Array, "*b"]:
-    """``(θ² + 2 cos θ − 2) / (2 θ⁴)`` as a function of ``θ²``."""
-    return _branch(
-        t2,
-        lambda t: (t * t + 2 * jnp.cos(t) - 2) / (2 * t**4),
-        (1 / 24, -1 / 720, 1 / 40320, -1 / 3628800, 1 / 479001600, -1 / 87178291200),
-    )
-
-
-def coef_e(t2: Float[Array, "*b"]) -> Float[Array, "*b"]:
-    """``(2θ − 3 sin θ + θ cos θ) / (2 θ⁵)`` as a function of ``θ²``."""
-    return _branch(
-        t2,
-        lambda t: (2 * t - 3 * jnp.sin(t) + t * jnp.cos(t)) / (2 * t**5),
-        (
-            1 / 120,
-            -1 / 2520,
-            1 / 120960,
-            -1 / 9979200,
-            1 / 1245404160,
-            -1 / 217945728000,
-        ),
-    )
-
-
 def coef_k(t2: Float[Array, "*b"]) -> Float[Array, "*b"]:
     """``(1 − (θ/2) cot(θ/2)) / θ²`` as a function of ``θ²``.
 
@@ -154,7 +110,105 @@ def coef_k(t2: Float[Array, "*b"]) -> Float[Array, "*b"]:
     )
 
 
-# -- closed-form derivatives (module docstring) --------------------------------
+# -- the family, evaluated together (module docstring) ------------------------
+# Beyond θ = 4 the Taylor series of F_n (n ≥ 5) needs more than 14 terms; from
+# there the upward recurrence loses at most a factor (n+1)(n+2)/θ² per step.
+_TAIL_SWITCH = 16.0
+_TAIL_TERMS = 14
+_HEAD_TERMS = 6  # F_1 … F_4 switch to their direct formulas at small_angle_threshold
+
+#: Members every closed form asks for (Φ needs F_2 … F_5): one size per
+#: program, so that the evaluations at one angle are one computation.
+FAMILY_SIZE = 5
+
+
+@functools.cache
+def _table(K: int) -> tuple[tuple[float, ...], ...]:
+    # Column k holds the θ^{2k} coefficients (−1)^k/(2k+n)! of F_1 … F_K,
+    # zero past a member's own number of terms (Horner then starts there).
+    rows = []
+    for n in range(1, K + 1):
+        terms = _HEAD_TERMS if n <= 4 else _TAIL_TERMS
+        rows.append(
+            [
+                (-1) ** k / math.factorial(2 * k + n) if k < terms else 0.0
+                for k in range(_TAIL_TERMS)
+            ]
+        )
+    return tuple(zip(*rows, strict=True))
+
+
+def _values(t2: Array, K: int) -> Array:
+    thr = small_angle_threshold(t2.dtype)
+    small = t2 < thr * thr
+    big = t2 > _TAIL_SWITCH
+    x = jnp.where(big, 0, t2)[..., None]
+    cols = _table(K)
+    taylor = jnp.full_like(x, 0) + jnp.asarray(cols[-1], t2.dtype)
+    for c in cols[-2::-1]:
+        taylor = taylor * x + jnp.asarray(c, t2.dtype)
+    out = []
+    # F_1 … F_4: the direct formulas above the threshold (a dummy angle below it).
+    t = jnp.sqrt(jnp.where(small, jnp.ones_like(t2), t2))
+    sn, cs = jnp.sin(t), jnp.cos(t)
+    direct = (
+        sn / t,
+        (1 - cs) / (t * t),
+        (t - sn) / (t * t * t),
+        (t * t + 2 * cs - 2) / (2 * t**4),
+    )
+    for n in range(1, min(K, 4) + 1):
+        out.append(jnp.where(small, taylor[..., n - 1], direct[n - 1]))
+    if K > 4:
+        # F_5 …: Taylor up to θ = 4, the upward recurrence beyond.
+        sb = jnp.where(big, t2, _TAIL_SWITCH)
+        tb = jnp.sqrt(sb)
+        chain = {1: jnp.sin(tb) / tb, 2: 2 * jnp.sin(tb / 2) ** 2 / sb}
+        for j in range(1, K - 1):
+            chain[j + 2] = (1 / math.factorial(j) - chain[j]) / sb
+        for n in range(5, K + 1):
+            out.append(jnp.where(big, chain[n], taylor[..., n - 1]))
+    return jnp.stack(out, -1)
+
+
+@functools.cache
+def family_upto(K: int):
+    """``(F_1(s), …, F_K(s))`` stacked on a new last axis, one evaluation.
+
+    Differentiable to any order: the derivative is ``(n F_{n+2} − F_{n+1})/2``
+    from ``family_upto(K + 2)`` (module docstring). A ``jax.jit``: traced once
+    per shape and dtype.
+
+    Args:
+        K: the number of members, a Python int ≥ 1.
+
+    Returns:
+        The function ``(*b) → (*b, K)`` of ``s = θ²``.
+    """
+    if not isinstance(K, int) or K < 1:
+        raise ValueError(f"family_upto: K must be an int >= 1, got {K!r}")
+
+    @jax.custom_jvp
+    def f(t2):
+        return _values(t2, K)
+
+    @f.defjvp
+    def _jvp(primals, tangents):
+        (t2,), (dt2,) = primals, tangents
+        F = family_upto(K + 2)(t2)
+        n = np.arange(1, K + 1).astype(t2.dtype)
+        dF = (n * F[..., 2 : K + 2] - F[..., 1 : K + 1]) / 2
+        return F[..., :K], dF * dt2[..., None]
+
+    f.__name__ = f"family_upto_{K}"
+    return jax.jit(f)
+
+
+def coefficients(t2: Float[Array, "*b"]) -> Float[Array, "*b K"]:
+    """``F_1 … F_FAMILY_SIZE`` at ``θ²``: the shared evaluation closed forms use."""
+    return family_upto(FAMILY_SIZE)(t2)
+
+
 def family(n: int):
     """``F_n(s) = Σ_k (−s)^k / (2k + n)!`` as a function of ``s = θ²``, for n ≥ 1.
 
@@ -170,55 +224,40 @@ def family(n: int):
     """
     if not isinstance(n, int) or n < 1:
         raise ValueError(f"family: the member n must be an int >= 1, got F_{n}")
-    return _NAMED[n] if n in _NAMED else _tail(n)
+    K = max(n, FAMILY_SIZE)
+
+    def member(t2):
+        return family_upto(K)(jnp.asarray(t2))[..., n - 1]
+
+    member.__name__ = f"F_{n}"
+    return member
 
 
-def _family_derivative(n: int, t2: Array) -> Array:
-    return (n * family(n + 2)(t2) - family(n + 1)(t2)) / 2
+def sinc(t2: Float[Array, "*b"]) -> Float[Array, "*b"]:
+    """``sin θ / θ`` as a function of ``θ²`` (``F_1``)."""
+    return coefficients(jnp.asarray(t2))[..., 0]
 
 
-def _with_derivative(fn, derivative):
-    fn = jax.custom_jvp(fn)
-    fn.defjvp(lambda p, t: (fn(p[0]), derivative(p[0]) * t[0]))
-    # jit: traced once per shape and dtype, however often it is called (and
-    # differentiated) in a trace; lowered as one function called many times.
-    return jax.jit(fn)
+def one_minus_cos_over_sq(t2: Float[Array, "*b"]) -> Float[Array, "*b"]:
+    """``(1 − cos θ) / θ²`` as a function of ``θ²`` (``F_2``)."""
+    return coefficients(jnp.asarray(t2))[..., 1]
 
 
-# Beyond θ = 4 the Taylor series of F_n (n ≥ 5) needs more than 14 terms; from
-# there the upward recurrence loses at most a factor (n+1)(n+2)/θ² per step.
-_TAIL_SWITCH = 16.0
-_TAIL_TERMS = 14
+def sin_residual_over_cube(t2: Float[Array, "*b"]) -> Float[Array, "*b"]:
+    """``(θ − sin θ) / θ³`` as a function of ``θ²`` (``F_3``)."""
+    return coefficients(jnp.asarray(t2))[..., 2]
 
 
-@functools.cache
-def _tail(n: int):
-    coefs = tuple((-1) ** k / math.factorial(2 * k + n) for k in range(_TAIL_TERMS))
-
-    def f(t2):
-        big = t2 > _TAIL_SWITCH
-        s = jnp.where(big, t2, _TAIL_SWITCH)  # the unselected branch stays finite
-        t = jnp.sqrt(s)
-        j, fj = (1, jnp.sin(t) / t) if n % 2 else (2, 2 * jnp.sin(t / 2) ** 2 / s)
-        while j < n:
-            fj = (1 / math.factorial(j) - fj) / s
-            j += 2
-        return jnp.where(big, fj, _poly(jnp.where(big, 0, t2), coefs))
-
-    f.__name__ = f"F_{n}"
-    return _with_derivative(f, functools.partial(_family_derivative, n))
+def coef_d(t2: Float[Array, "*b"]) -> Float[Array, "*b"]:
+    """``(θ² + 2 cos θ − 2) / (2 θ⁴)`` as a function of ``θ²`` (``F_4``)."""
+    return coefficients(jnp.asarray(t2))[..., 3]
 
 
-sinc = _with_derivative(sinc, functools.partial(_family_derivative, 1))
-one_minus_cos_over_sq = _with_derivative(
-    one_minus_cos_over_sq, functools.partial(_family_derivative, 2)
-)
-sin_residual_over_cube = _with_derivative(
-    sin_residual_over_cube, functools.partial(_family_derivative, 3)
-)
-coef_d = _with_derivative(coef_d, functools.partial(_family_derivative, 4))
-# coef_e = (F_4 − 3 F_5) / 2, so coef_e' = (7 F_6 − F_5 − 15 F_7) / 4.
-coef_e = _with_derivative(
-    coef_e, lambda t2: (7 * _tail(6)(t2) - _tail(5)(t2) - 15 * _tail(7)(t2)) / 4
-)
-_NAMED = {1: sinc, 2: one_minus_cos_over_sq, 3: sin_residual_over_cube, 4: coef_d}
+def coef_e_from(F: Float[Array, "*b K"]) -> Float[Array, "*b"]:
+    """``coef_e`` from evaluated members: ``(F_4 − 3 F_5) / 2``."""
+    return (F[..., 3] - 3 * F[..., 4]) / 2
+
+
+def coef_e(t2: Float[Array, "*b"]) -> Float[Array, "*b"]:
+    """``(2θ − 3 sin θ + θ cos θ) / (2 θ⁵)`` as a function of ``θ²``: ``(F_4 − 3F_5)/2``."""
+    return coef_e_from(coefficients(jnp.asarray(t2)))

@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
+from se3jax._compile import entry_jit
 from se3jax._metrics import Metric
 from se3jax._phi import dexp_apply, twist_and_rate
 from se3jax._se3 import exp
@@ -76,25 +77,27 @@ class Trajectory(eqx.Module):
         ddxi = 2 * c[..., 2, :] + 6 * s_ * c[..., 3, :]
         return k, xi, dxi, ddxi
 
+    def _curve(self) -> Trajectory:
+        # The curve alone (no diagnostics): what the jitted evaluations take.
+        return Trajectory(
+            self.knots, self.bases, self.coeffs, {}, self.method, self.num_pieces
+        )
+
     def pose(self, t: ArrayLike) -> Float[Array, "*t 4 4"]:
         """Pose γ(t), shape ``(*t.shape, 4, 4)``."""
-        k, xi, _, _ = self._coords(t)
-        return self.bases[k] @ exp(xi)
+        return _pose(self._curve(), jnp.asarray(t, self.knots.dtype))
 
     def twist(self, t: ArrayLike) -> Float[Array, "*t 6"]:
         """Body twist ``γ(t)⁻¹ γ̇(t)``, ``(ω, v)``, shape ``(*t.shape, 6)``."""
-        _, xi, dxi, _ = self._coords(t)
-        return dexp_apply(xi, dxi)
+        return _twist(self._curve(), jnp.asarray(t, self.knots.dtype))
 
     def twist_rate(self, t: ArrayLike) -> Float[Array, "*t 6"]:
         """Time derivative of the body twist, shape ``(*t.shape, 6)``."""
-        _, xi, dxi, ddxi = self._coords(t)
-        return twist_and_rate(xi, dxi, ddxi)[1]
+        return self.twist_and_rate(t)[1]
 
     def twist_and_rate(self, t: ArrayLike):
         """``(twist(t), twist_rate(t))`` sharing one evaluation of Φ."""
-        _, xi, dxi, ddxi = self._coords(t)
-        return twist_and_rate(xi, dxi, ddxi)
+        return _twist_and_rate(self._curve(), jnp.asarray(t, self.knots.dtype))
 
     def energy(self, metric: Metric, points_per_piece: int = 16) -> Float[Array, ""]:
         """``∫ ⟨A, A⟩_W dt`` over ``[knots[0], knots[-1]]``, A the covariant acceleration.
@@ -134,3 +137,23 @@ class Trajectory(eqx.Module):
     def t1(self) -> Float[Array, ""]:
         """End time."""
         return self.knots[self._last_piece() + 1]
+
+
+# One compiled program per evaluation (and shape) when called eagerly, instead
+# of a dispatch per operation.
+@entry_jit
+def _pose(traj: Trajectory, t):
+    k, xi, _, _ = traj._coords(t)
+    return traj.bases[k] @ exp(xi)
+
+
+@entry_jit
+def _twist(traj: Trajectory, t):
+    _, xi, dxi, _ = traj._coords(t)
+    return dexp_apply(xi, dxi)
+
+
+@entry_jit
+def _twist_and_rate(traj: Trajectory, t):
+    _, xi, dxi, ddxi = traj._coords(t)
+    return twist_and_rate(xi, dxi, ddxi)

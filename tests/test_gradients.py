@@ -135,7 +135,7 @@ def test_min_accel_gradient_wrt_coupled_metric():
 
 
 def test_forward_mode_through_a_certified_solve_matches_reverse_mode(monkeypatch):
-    # Forward mode through certify=True (the default), against reverse mode
+    # Forward mode through certify=True, against reverse mode
     # through certify=False (which the finite-difference tests check): one
     # compilation covers both rules. certify=True forms the exact Hessian at the
     # solution for the inertia, and the implicit rule must reuse it, not form a
@@ -163,7 +163,7 @@ def test_forward_mode_through_a_certified_solve_matches_reverse_mode(monkeypatch
     dmet = sj.ParkBrockett(jnp.asarray(0.2), jnp.asarray(-0.5))
 
     def loss(kf, metric):  # certify=True: a trace of its own
-        return sampled_loss(sj.min_accel(kf, metric), ts)
+        return sampled_loss(sj.min_accel(kf, metric, certify=True), ts)
 
     _, jvp = jax.jit(lambda a, b: jax.jvp(loss, (a, b), (dkf, dmet)))(kf, metric)
     assert calls and not any(calls), calls  # only the gradient, no Hessian

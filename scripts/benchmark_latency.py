@@ -1,0 +1,143 @@
+"""First-call latency: what a user waits for before the first answer.
+
+Usage: python scripts/benchmark_latency.py [--out BENCHMARKS.md] [--only NAME,...]
+       [--label LABEL] [--print]
+
+Each program runs in a fresh Python process with JAX's persistent compilation
+cache off and float64 on. The latency is the first call (trace, lowering, XLA
+compile and one run) minus the second call (one run), so what is left is what
+the compiler costs. Programs, on random spatial keyframe sets (n = 5, end
+twists): ``sj.min_accel(kf)`` with its defaults, Klein (Newton), ``jax.grad``
+of a loss through ``min_accel``, ``jax.jit(jax.vmap(sj.min_accel))`` at
+B = 64, and ``sj.expmap_spline``. The section gets one column per ``--label``
+(rows of earlier labels are kept, so a before/after pair measured in one
+sitting sits side by side).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+TITLE = "First-call latency"
+
+# name -> (description, budget in s, the call, timed twice), in a child where
+# `kf` is one set, `kfb` a batch of 64, `ts` 100 sample times.
+PROGRAMS = {
+    "min_accel": ("`sj.min_accel(kf)`, defaults", 5.0, "sj.min_accel(kf).pose(ts)"),
+    "vmap64": (
+        "`jit(vmap(min_accel))`, B = 64",
+        8.0,
+        "VMAP(kfb)",
+    ),
+    "klein": (
+        "`sj.min_accel(kf, sj.Klein())`",
+        10.0,
+        "sj.min_accel(kf, sj.Klein()).pose(ts)",
+    ),
+    "grad": ("`jax.grad` of a loss through `min_accel`", 15.0, "GRAD(kf.poses)"),
+    "expmap": (
+        "`sj.expmap_spline(kf)`",
+        1.5,
+        "sj.expmap_spline(kf, chart='local').pose(ts)",
+    ),
+}
+
+CHILD = r"""
+import os, sys, time
+os.environ["JAX_ENABLE_COMPILATION_CACHE"] = "false"
+sys.path.insert(0, {tests!r})
+import jax
+jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_enable_compilation_cache", False)
+import jax.numpy as jnp
+import se3jax as sj
+from helpers import random_keyframes
+kf = random_keyframes(0, n=5)
+kfb = jax.tree.map(lambda *xs: jnp.stack(xs), *[random_keyframes(i, n=5) for i in range(64)])
+ts = jnp.linspace(kf.times[0], kf.times[-1], 100)
+jax.block_until_ready(kf.poses)
+VMAP = jax.jit(jax.vmap(lambda k: sj.min_accel(k).pose(ts)))
+def loss(p):
+    k = sj.Keyframes(p, kf.times, kf.twist_start, kf.twist_end)
+    return jnp.sum(sj.min_accel(k).pose(ts)[..., :3, 3] ** 2)
+GRAD = jax.jit(jax.grad(loss))
+def call():
+    return {code}
+out = []
+for _ in range(2):
+    t = time.perf_counter()
+    jax.block_until_ready(call())
+    out.append(time.perf_counter() - t)
+print("RESULT", out[0], out[1])
+"""
+
+
+def run_one(name: str) -> tuple[float, float]:
+    code = CHILD.format(tests=os.path.join(HERE, "..", "tests"), code=PROGRAMS[name][2])
+    env = dict(os.environ)
+    env.pop("XLA_FLAGS", None)
+    env["JAX_PLATFORMS"] = env.get("JAX_PLATFORMS", "cpu")
+    p = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env
+    )
+    m = re.search(r"RESULT (\S+) (\S+)", p.stdout)
+    if p.returncode or m is None:
+        raise RuntimeError(f"{name} failed:\n{p.stdout}\n{p.stderr[-3000:]}")
+    first, second = float(m.group(1)), float(m.group(2))
+    return first - second, second
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="BENCHMARKS.md")
+    ap.add_argument("--only", default=",".join(PROGRAMS))
+    ap.add_argument("--label", default="this commit")
+    ap.add_argument("--print", action="store_true", help="print only, write nothing")
+    args = ap.parse_args(argv)
+    results = {}
+    for name in args.only.split(","):
+        lat, run = run_one(name)
+        results[name] = (lat, run)
+        print(f"{name:10s} latency {lat:7.2f} s   run {run * 1e3:8.1f} ms", flush=True)
+    if args.print:
+        return
+    store = os.path.join(HERE, ".latency.json")
+    try:
+        with open(store) as f:
+            table = json.load(f)
+    except (OSError, ValueError):
+        table = {}
+    table[args.label] = {k: list(v) for k, v in results.items()}
+    with open(store, "w") as f:
+        json.dump(table, f, indent=1)
+    sys.path.insert(0, HERE)
+    from _bench_md import machine, write_section
+
+    labels = list(table)
+    head = "| program | budget | " + " | ".join(
+        f"{lab}: latency / run" for lab in labels
+    )
+    lines = [head + " |", "|---|---|" + "---|" * len(labels)]
+    for name, (desc, budget, _) in PROGRAMS.items():
+        cells = []
+        for lab in labels:
+            r = table[lab].get(name)
+            cells.append("–" if r is None else f"{r[0]:.1f} s / {r[1] * 1e3:.1f} ms")
+        lines.append(f"| {desc} | ≤ {budget:g} s | " + " | ".join(cells) + " |")
+    body = (
+        f"Machine: {machine()}.\n\nCommand: `python scripts/benchmark_latency.py "
+        f"--label LABEL`, one fresh process per program, no persistent cache. "
+        "Latency = first call − second call.\n\n" + "\n".join(lines)
+    )
+    write_section(args.out, TITLE, body)
+
+
+if __name__ == "__main__":
+    main()
