@@ -27,21 +27,15 @@ _V3 = Float[Array, "*b 3"]
 _V6 = Float[Array, "*b 6"]
 
 
-@jax.jit
 def cross(a: _V3, b: _V3) -> _V3:
-    """``a × b`` over the last axis, broadcasting, as cyclic shifts.
+    """``a × b`` over the last axis, element-wise (fuses into its neighbours).
 
-    ``(a₁b₂ − a₂b₁)`` with ``aₖ`` the components shifted by k: four
-    concatenations and three element-wise operations, which fuse into their
-    neighbours (``jnp.cross`` lowers to about 50 slices, squeezes and
-    broadcasts per call). A jit, so each shape is traced once.
+    ``jnp.cross`` is a jitted function, so it is traced once per shape and the
+    compiled program holds one copy per shape: a hand-written stack of
+    component products (the same arithmetic) made tracing 1.6x and
+    compiling 1.8x slower, with no gain at run time.
     """
-    a, b = jnp.broadcast_arrays(a, b)
-
-    def shift(x, k):
-        return jnp.concatenate([x[..., k:], x[..., :k]], -1)
-
-    return shift(a, 1) * shift(b, 2) - shift(a, 2) * shift(b, 1)
+    return jnp.cross(a, b)
 
 
 def rotate(R: Float[Array, "*b 3 3"], x: _V3) -> _V3:

@@ -237,6 +237,7 @@ class _Carry(NamedTuple):
     thr: Array  # stopping threshold (set from the first evaluation)
     E0: Array  # energy at the warm start
     history: Array  # (max_iters + 1,) energy at each accepted point, NaN after
+    evaluations: Array  # linearisations so far (passes of the loop)
 
 
 _MAX_TRIALS = 31  # line-search trials per step: steps down to 2⁻³⁰ of the full one
@@ -373,6 +374,7 @@ def _run(p, state0, num_nodes, max_iters, threshold, linearize, newton_merit):
             thr=thr,
             E0=jnp.where(c.first, Et, c.E0),
             history=history,
+            evaluations=c.evaluations + 1,
         )
 
     def cond(c):
@@ -405,6 +407,7 @@ def _run(p, state0, num_nodes, max_iters, threshold, linearize, newton_merit):
         inf,
         inf,
         jnp.full((max_iters + 1,), jnp.nan, dtype),
+        jnp.asarray(0, jnp.int32),
     )
     c = jax.lax.while_loop(cond, body, init)
     info = {
@@ -416,6 +419,7 @@ def _run(p, state0, num_nodes, max_iters, threshold, linearize, newton_merit):
         "stalled": c.stalled,
         "energy_history": c.history,
         "warm_start_energy": c.E0,
+        "evaluations": c.evaluations,
     }
     return c.state, info, (c.D, c.Ls)
 
