@@ -41,7 +41,7 @@ def test_min_accel_fd_ragged():
     sets = ragged_sets(24, NARROW, twists=False, seed=2)
     worst = compare_with_individual(
         sets,
-        lambda k: sj.min_accel(k, scheme="fd", samples_per_segment=8),
+        lambda k: sj.min_accel(k, scheme="fd", samples_per_segment=8, certify=True),
         1e-9,
         info_keys=("converged", "iterations", "inertia"),
     )
