@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -50,8 +51,18 @@ def _build_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
         ),
     )
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    # Shared by the subcommands.
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument(
+        "--no-cache",
+        action="store_true",
+        help="do not use the persistent compilation cache (also: "
+        f"{NO_CACHE_ENV}=1); by default compiled programs are kept in "
+        "$XDG_CACHE_HOME/se3jax (~/.cache/se3jax) so that later runs start fast",
+    )
     demo = sub.add_parser(
         "demo",
+        parents=[common],
         help="run the paper's planar example: energy table and Figure-1 picture",
         description="Run the paper's planar example (§5) with every method available.",
     )
@@ -63,6 +74,7 @@ def _build_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
     )
     ip = sub.add_parser(
         "interpolate",
+        parents=[common],
         help="interpolate many keyframe sets from a JSON/NPZ file, write NPZ/CSV",
         description=(
             "Interpolate every keyframe set of INPUT and write samples of each "
@@ -155,11 +167,46 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 0
+    enable_compilation_cache(args.no_cache)
     if args.command == "demo":
         from se3jax._demo import run_demo
 
         return run_demo(args.output)
     return _interpolate(args, ip)
+
+
+NO_CACHE_ENV = "SE3JAX_NO_CACHE"
+
+
+def compilation_cache_dir() -> str:
+    """Where the command line keeps compiled programs: ``$XDG_CACHE_HOME/se3jax/jax``."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(
+        os.path.expanduser("~"), ".cache"
+    )
+    return os.path.join(base, "se3jax", "jax")
+
+
+def enable_compilation_cache(disabled: bool = False) -> str | None:
+    """Turn on JAX's persistent compilation cache for this process, unless opted out.
+
+    A cache the user configured already (``JAX_COMPILATION_CACHE_DIR`` or
+    ``jax.config``) is kept as it is. Opting out: ``disabled`` (``--no-cache``)
+    or ``SE3JAX_NO_CACHE`` set to anything but ``""`` or ``"0"``.
+
+    Returns:
+        the cache directory in use, or None when the cache stays off.
+    """
+    if disabled or os.environ.get(NO_CACHE_ENV, "") not in ("", "0"):
+        return None
+    import jax
+
+    if jax.config.jax_compilation_cache_dir:
+        return jax.config.jax_compilation_cache_dir
+    path = compilation_cache_dir()
+    jax.config.update("jax_compilation_cache_dir", path)
+    # Every program of a run is worth keeping: a second run compiles nothing.
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    return path
 
 
 def _metric_label(choice: str | None) -> str:

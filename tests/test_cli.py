@@ -9,6 +9,7 @@ compiles once per shape in a few seconds; min-accel is marked slow.
 import csv
 import json
 import math
+import os
 import shutil
 import subprocess
 import sys
@@ -461,3 +462,43 @@ def test_console_script(tmp_path):
     assert "set 0: field 'poses' is missing" in run.stderr
     assert not (tmp_path / "bad.csv").exists()
     assert math.isfinite(float(rows[-1].split(",")[1]))
+
+
+# --- the persistent compilation cache ---------------------------------------------
+
+_CACHE_PROBE = """
+import sys, jax
+from se3jax._cli import enable_compilation_cache
+print(enable_compilation_cache(sys.argv[1] == "off"))
+print(jax.config.jax_compilation_cache_dir)
+"""
+
+
+@pytest.mark.parametrize(
+    ("env", "flag", "expected"),
+    [
+        ({}, "on", "xdg/se3jax/jax"),
+        ({"SE3JAX_NO_CACHE": "1"}, "on", None),
+        ({"SE3JAX_NO_CACHE": "0"}, "on", "xdg/se3jax/jax"),
+        ({}, "off", None),
+        ({"JAX_COMPILATION_CACHE_DIR": "mine"}, "on", "mine"),
+    ],
+    ids=["default", "env-opt-out", "env-zero", "flag-opt-out", "user-cache-kept"],
+)
+def test_command_line_compilation_cache(tmp_path, env, flag, expected):
+    # A fresh process: JAX reads its cache settings once.
+    base = {k: v for k, v in os.environ.items() if "CACHE" not in k}
+    base.update({"XDG_CACHE_HOME": str(tmp_path / "xdg"), "JAX_PLATFORMS": "cpu"})
+    for k, v in env.items():
+        base[k] = str(tmp_path / v) if k == "JAX_COMPILATION_CACHE_DIR" else v
+    out = subprocess.run(
+        [sys.executable, "-c", _CACHE_PROBE, flag],
+        capture_output=True,
+        text=True,
+        env=base,
+        check=True,
+    ).stdout.split("\n")
+    if expected is None:
+        assert out[0] == "None" and out[1] in ("None", ""), out
+    else:
+        assert out[0] == out[1] == str(tmp_path / expected), out
