@@ -81,8 +81,10 @@ def _element_map(g, V):
     """
     delta = log(inverse(g[0]) @ g[1])
     eye = jnp.eye(6, dtype=delta.dtype)
-    P1 = dexp_inv_apply(delta, eye).T  # Φ(Δ)⁻¹ (rows of the action: Φ⁻¹e_j)
-    P0 = dexp_inv_apply(-delta, eye).T  # Φ(−Δ)⁻¹
+    # Φ(Δ)⁻¹ and Φ(−Δ)⁻¹ in one call (rows of the action: Φ⁻¹e_j).
+    P1, P0 = jnp.swapaxes(
+        dexp_inv_apply(jnp.stack([delta, -delta])[:, None], eye[None]), -1, -2
+    )
     m1, C = jax.linearize(lambda t: dexp_inv_apply(t, V[1]), delta)
     return delta, m1, P0, P1, jax.vmap(C, out_axes=1)(eye)
 
@@ -118,8 +120,11 @@ def _ymap_curvature(delta, V1, gy, P0, P1, C):
 
     g_d, g_m = gy[:6], gy[12:]
     q = g_d + C.T @ g_m  # ∂(gy · y)/∂Δ'
-    B1 = (K(delta, q) @ P1).T
-    Km = K(-delta, q)
+    # The three contractions K(Δ, q), K(−Δ, q), K(Δ, g_m) as one batched call.
+    Kp, Km, Kg = jax.vmap(K)(
+        jnp.stack([delta, -delta, delta]), jnp.stack([q, q, g_m])
+    )
+    B1 = (Kp @ P1).T
     B0 = -(Km @ P0).T
     Mx = Km @ P1  # rows δ₀, columns δ₁
     Jd = jnp.concatenate([-P0, P1], 1)  # ∂Δ'/∂(δ₀, δ₁)
@@ -127,7 +132,7 @@ def _ymap_curvature(delta, V1, gy, P0, P1, C):
     Hd = Jd.T @ H_psi @ Jd + jnp.block(
         [[0.5 * (B0 + B0.T), Mx], [Mx.T, 0.5 * (B1 + B1.T)]]
     )
-    Cv = K(delta, g_m) @ Jd  # rows dV₁, columns (δ₀, δ₁)
+    Cv = Kg @ Jd  # rows dV₁, columns (δ₀, δ₁)
     H = jnp.zeros((24, 24), Hd.dtype)
     idx = np.r_[0:6, 12:18]
     H = H.at[np.ix_(idx, idx)].set(Hd)
@@ -312,13 +317,9 @@ class HermiteScheme:
 
         def point(a, b, c):
             A = accel(a, b, c)
-            JA = jnp.concatenate(
-                [
-                    jax.jacfwd(lambda t: accel(t, b, c))(a),
-                    jax.jacfwd(lambda t: accel(a, t, c))(b),
-                    jax.jacfwd(lambda t: accel(a, b, t))(c),
-                ],
-                1,
+            # One forward-mode pass along all 18 directions (one trace).
+            JA = jax.jacfwd(lambda z: accel(z[:6], z[6:12], z[12:]))(
+                jnp.concatenate([a, b, c])
             )  # (6, 18)
             lam = W @ A
 
