@@ -121,9 +121,7 @@ def _ymap_curvature(delta, V1, gy, P0, P1, C):
     g_d, g_m = gy[:6], gy[12:]
     q = g_d + C.T @ g_m  # ∂(gy · y)/∂Δ'
     # The three contractions K(Δ, q), K(−Δ, q), K(Δ, g_m) as one batched call.
-    Kp, Km, Kg = jax.vmap(K)(
-        jnp.stack([delta, -delta, delta]), jnp.stack([q, q, g_m])
-    )
+    Kp, Km, Kg = jax.vmap(K)(jnp.stack([delta, -delta, delta]), jnp.stack([q, q, g_m]))
     B1 = (Kp @ P1).T
     B0 = -(Km @ P0).T
     Mx = Km @ P1  # rows δ₀, columns δ₁
