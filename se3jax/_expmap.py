@@ -20,7 +20,8 @@ spin any number of turns; it is bi-invariant for the same reasons.
 
 from __future__ import annotations
 
-import equinox as eqx
+import functools
+
 import jax
 import jax.numpy as jnp
 from jax.lax.linalg import tridiagonal_solve
@@ -28,6 +29,7 @@ from jaxtyping import Array
 
 from se3jax._bandjac import block_thomas_solve, tridiagonal_jacobian
 from se3jax._checks import check_value
+from se3jax._compile import entry_jit
 from se3jax._keyframes import Keyframes
 from se3jax._ragged import num_valid
 from se3jax._se3 import dexp, dexp_inv, inverse, log
@@ -136,7 +138,7 @@ _GLOBAL_CHART_ERROR = (
 )
 
 
-@eqx.filter_jit
+@entry_jit
 def _global(kf: Keyframes) -> Trajectory:
     A1inv = inverse(kf.poses[0])
     xi = log(A1inv @ kf.poses)  # (n, 6)
@@ -187,7 +189,7 @@ def _local_residual(V, delta, h, Phi, Phi_inv, v_start, v_end, nv=None):
     return jnp.where(i > nv - 1, V, rows)
 
 
-@eqx.filter_jit
+@functools.partial(entry_jit, static_argnums=1)
 def _local(kf: Keyframes, newton_iters: int) -> Trajectory:
     poses = kf.poses
     delta = log(inverse(poses[:-1]) @ poses[1:])  # (n-1, 6)

@@ -23,8 +23,11 @@ error, ≈ 2e-4 |Δp| θ⁴/S⁵ for a segment that rotates by θ and translates
 
 from __future__ import annotations
 
+import functools
+
 import jax.numpy as jnp
 
+from se3jax._compile import entry_jit
 from se3jax._expmap import hermite_coeffs
 from se3jax._keyframes import Keyframes
 from se3jax._metrics import Klein, LeftInvariant, Metric, ParkBrockett
@@ -125,6 +128,7 @@ def geodesic_path(
     return with_status(traj, status)
 
 
+@entry_jit
 def _screws(kf: Keyframes) -> Trajectory:
     delta = log(inverse(kf.poses[:-1]) @ kf.poses[1:])
     h = jnp.diff(kf.times)[:, None]
@@ -134,6 +138,7 @@ def _screws(kf: Keyframes) -> Trajectory:
     return Trajectory(kf.times, kf.poses[:-1], coeffs, {}, "geodesic-screw", pieces)
 
 
+@functools.partial(entry_jit, static_argnums=1)
 def _park_brockett(kf: Keyframes, S: int) -> Trajectory:
     P, t = kf.poses, kf.times
     R, p = P[..., :3, :3], P[..., :3, 3]
