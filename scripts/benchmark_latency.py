@@ -1,7 +1,7 @@
 """First-call latency: what a user waits for before the first answer.
 
 Usage: python scripts/benchmark_latency.py [--out BENCHMARKS.md] [--only NAME,...]
-       [--label LABEL] [--print]
+       [--label LABEL] [--root CHECKOUT] [--print]
 
 Each program runs in a fresh Python process with JAX's persistent compilation
 cache off and float64 on. The latency is the first call (trace, lowering, XLA
@@ -79,13 +79,14 @@ print("RESULT", out[0], out[1])
 """
 
 
-def run_one(name: str) -> tuple[float, float]:
+def run_one(name: str, root: str) -> tuple[float, float]:
     code = CHILD.format(tests=os.path.join(HERE, "..", "tests"), code=PROGRAMS[name][2])
     env = dict(os.environ)
     env.pop("XLA_FLAGS", None)
     env["JAX_PLATFORMS"] = env.get("JAX_PLATFORMS", "cpu")
+    env["PYTHONPATH"] = root  # the se3jax under test
     p = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, env=env
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=root
     )
     m = re.search(r"RESULT (\S+) (\S+)", p.stdout)
     if p.returncode or m is None:
@@ -100,15 +101,26 @@ def main(argv=None):
     ap.add_argument("--only", default=",".join(PROGRAMS))
     ap.add_argument("--label", default="this commit")
     ap.add_argument("--print", action="store_true", help="print only, write nothing")
+    ap.add_argument(
+        "--root",
+        default=os.path.dirname(HERE),
+        help="checkout whose se3jax is measured (default: this one), e.g. a "
+        "worktree of an earlier commit for a before/after pair",
+    )
+    ap.add_argument(
+        "--store",
+        default=os.path.join(HERE, ".latency.json"),
+        help="where the labels measured so far are kept (default: %(default)s)",
+    )
     args = ap.parse_args(argv)
     results = {}
     for name in args.only.split(","):
-        lat, run = run_one(name)
+        lat, run = run_one(name, os.path.abspath(args.root))
         results[name] = (lat, run)
         print(f"{name:10s} latency {lat:7.2f} s   run {run * 1e3:8.1f} ms", flush=True)
     if args.print:
         return
-    store = os.path.join(HERE, ".latency.json")
+    store = args.store
     try:
         with open(store) as f:
             table = json.load(f)

@@ -49,3 +49,18 @@ def test_compile_benchmark_writes_its_section(tmp_path):
     n_ops, n_fusions = (int(c) for c in cells[6:8])
     assert min(trace, lower, xla) > 0
     assert n_ops > 1000 and n_fusions > 10  # the counts still parse the texts
+
+
+@pytest.mark.slow
+def test_latency_benchmark_writes_its_section(tmp_path):
+    out, store = tmp_path / "B.md", tmp_path / "latency.json"
+    args = ["--only", "expmap", "--out", str(out), "--store", str(store)]
+    load("benchmark_latency").main([*args, "--label", "one"])
+    load("benchmark_latency").main([*args, "--label", "two"])
+    text = out.read_text()
+    assert "## First-call latency" in text and "Machine:" in text
+    (row,) = [r for r in text.splitlines() if r.startswith("| `sj.expmap_spline")]
+    cells = [c.strip() for c in row.split("|")[3:-1]]  # one per label, in order
+    assert len(cells) == 2 and all(c.endswith(" ms") for c in cells), row
+    latency = [float(c.split(" s /")[0]) for c in cells]
+    assert all(x > 0 for x in latency)
