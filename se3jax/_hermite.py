@@ -27,7 +27,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from se3jax._expmap import hermite_coeffs
-from se3jax._metrics import Metric
+from se3jax._metrics import Klein, Metric, ParkBrockett
 from se3jax._phi import dexp_inv_apply, rotate, so3_exp_apply, twist_and_rate
 from se3jax._pointjac import point_jacobian
 from se3jax._ragged import num_valid
@@ -269,7 +269,9 @@ class HermiteScheme:
             J, r = d.on * J, d.on * r
         return J, r
 
-    def energy_hessian(self, local, d: HermiteData, metric: Metric):
+    def energy_hessian(
+        self, local, d: HermiteData, metric: Metric, mixed: bool = False
+    ):
         """Energy, gradient and exact Hessian in the node increments x, at x = 0.
 
         Equal to ``jax.hessian`` of :meth:`element_energy` after
@@ -289,9 +291,15 @@ class HermiteScheme:
             d: the element's data (step length, ragged flag).
             metric: the metric W.
 
+            mixed: also return the gradient's derivatives in the step length
+            and in the metric's parameters (static; ``ParkBrockett`` or
+            ``Klein`` only, whose acceleration does not depend on W).
+
         Returns:
             ``(e, g, H)``: ``()``, ``(24,)``, ``(24, 24)``, variables ordered
-            ``(δ_k, dV_k, δ_{k+1}, dV_{k+1})``.
+            ``(δ_k, dV_k, δ_{k+1}, dV_{k+1})``; with ``mixed`` also
+            ``(∂g/∂h, ∂g/∂θ)``, ``(24,)`` and ``(24, P)``, θ the metric's
+            parameters in leaf order (``(α, β)``; none for Klein).
         """
         g, V = local
         h = d.h
@@ -331,13 +339,18 @@ class HermiteScheme:
                 [S, jnp.concatenate([S[12:].T, jnp.zeros((6, 6), h.dtype)])], 1
             )
             Hf = 2 * (JA.T @ W @ JA + S)
-            return A, 2 * (JA.T @ lam), Hf
+            return A, 2 * (JA.T @ lam), Hf, JA
 
-        A, gq, Hq = jax.vmap(point)(xi, dxi, ddxi)  # (q, 6), (q, 18), (q, 18, 18)
+        # (q, 6), (q, 18), (q, 18, 18), (q, 6, 18)
+        A, gq, Hq, JA = jax.vmap(point)(xi, dxi, ddxi)
         wq = h * jnp.asarray(self.w, h.dtype)
         e = jnp.sum(wq * metric.inner(A, A))
         bq = jnp.transpose(basis, (1, 0, 2))  # (q, k, j)
-        gy = jnp.einsum("q,qkj,qki->ji", wq, bq, gq.reshape(-1, 3, 6)).reshape(18)
+
+        def to_y(w, b, v):  # Σ_q w_q b_qᵀ v_q: a point gradient (q, 18) → y (18,)
+            return jnp.einsum("q,qkj,qki->ji", w, b, v.reshape(-1, 3, 6)).reshape(18)
+
+        gy = to_y(wq, bq, gq)
         Hy = jnp.einsum(
             "q,qkj,qlm,qkalb->jamb",
             wq,
@@ -347,9 +360,39 @@ class HermiteScheme:
         ).reshape(18, 18)
         Hx = M.T @ Hy @ M + _ymap_curvature(delta, V[1], gy, P0, P1, C)
         gx = M.T @ gy
-        if d.on is not None:
-            e, gx, Hx = d.on * e, d.on * gx, d.on * Hx
-        return e, gx, Hx
+        on = 1 if d.on is None else d.on
+        if not mixed:
+            return on * e, on * gx, on * Hx
+        # ∂g/∂h: the weights (w_q = h w⁰_q), the basis and through it the
+        # points z_q = b_q(h) y move with h; y = (Δ, V₀, m₁) does not.
+        dbq = jnp.transpose(
+            jax.jvp(self._basis, (h,), (jnp.ones_like(h),))[1], (1, 0, 2)
+        )
+        dz = jnp.einsum("qkj,ji->qki", dbq, y.reshape(3, 6)).reshape(-1, 18)
+        dgy_h = (
+            to_y(jnp.asarray(self.w, h.dtype), bq, gq)
+            + to_y(wq, dbq, gq)
+            + to_y(wq, bq, jnp.einsum("qab,qb->qa", Hq, dz))
+        )
+        # ∂g/∂θ: g_q = 2 J_Aᵀ W A with A independent of W (Park–Brockett, Klein).
+        if isinstance(metric, ParkBrockett):
+            dgq = [
+                2 * jnp.einsum("qai,qa->qi", JA[:, :3], A[:, :3]),  # ∂/∂α
+                2 * jnp.einsum("qai,qa->qi", JA[:, 3:], A[:, 3:]),  # ∂/∂β
+            ]
+        elif isinstance(metric, Klein):
+            dgq = []
+        else:
+            raise ValueError(
+                "energy_hessian(mixed=True): the metric derivative is in closed form "
+                f"for ParkBrockett and Klein only, got {type(metric).__name__}"
+            )
+        Gw = (
+            jnp.stack([M.T @ to_y(wq, bq, v) for v in dgq], -1)
+            if dgq
+            else (jnp.zeros((24, 0), h.dtype))
+        )
+        return on * e, on * gx, on * Hx, on * (M.T @ dgy_h), on * Gw
 
     # -- problem set-up --------------------------------------------------------
     @staticmethod
@@ -377,6 +420,38 @@ class HermiteScheme:
         if kf.twist_end is not None:
             V = V.at[_last_node(kf, key_idx)].set(kf.twist_end)
         return g, V
+
+    @staticmethod
+    def fixed_tangent(state, kf, dkf, key_idx):
+        """The tangent of the fixed variables along ``dkf``, in node increments ``(N, 12)``.
+
+        A keyframe pose ``P`` moving by ``dP`` moves its node by
+        ``g ← g exp(δ)`` with ``δ = (vee(skew(Rᵀ dR)), Rᵀ dp)`` (exact for
+        ``dP = P hat(ξ)``, the rotational part projected onto the tangent
+        space otherwise); a prescribed end twist moves by its tangent. Zero
+        on the free variables.
+        """
+        del state
+        P, dP = kf.poses, dkf.poses
+        A = jnp.swapaxes(P[:, :3, :3], -1, -2) @ dP[:, :3, :3]
+        S = 0.5 * (A - jnp.swapaxes(A, -1, -2))
+        w = jnp.stack([S[:, 2, 1], S[:, 0, 2], S[:, 1, 0]], -1)
+        v = jnp.einsum("kji,kj->ki", P[:, :3, :3], dP[:, :3, 3])
+        z = jnp.zeros(
+            (int(key_idx[-1]) + 1, 12), P.dtype
+        )  # the last node is a keyframe's
+        # (Adds into zeros, each index once: a scatter-add transposes to a gather.)
+        z = z.at[key_idx, :6].add(jnp.concatenate([w, v], -1))
+        if kf.twist_start is not None:
+            z = z.at[0, 6:].add(dkf.twist_start)
+        if kf.twist_end is not None:
+            z = z.at[_last_node(kf, key_idx), 6:].add(dkf.twist_end)
+        return z
+
+    @staticmethod
+    def windows_vector(x):
+        """Per-element stacks ``(E, 24)`` of node vectors ``(N, 12)`` (nodes k, k+1)."""
+        return jnp.concatenate([x[:-1], x[1:]], -1)
 
     @staticmethod
     def free_mask(kf, num_nodes, key_idx):

@@ -28,15 +28,51 @@ The rule is exact only at a stationary point: differentiate converged solves
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array
 
 from se3jax import _banded as bd
-from se3jax._solvers import Problem, _newton_linearize, _solve
+from se3jax._metrics import Klein, ParkBrockett
+from se3jax._solvers import Problem, _assemble, _newton_linearize, _solve, _windows
 
-__all__ = ["implicit_solution"]
+__all__ = ["ElementTerms", "element_terms", "implicit_solution", "structured"]
+
+
+class ElementTerms(NamedTuple):
+    """Per-element exact Hessian, gradient and the gradient's mixed derivatives."""
+
+    H: Array  # (E, w·b, w·b)
+    g: Array  # (E, w·b)
+    Gh: Array  # (E, w·b): ∂g/∂h (step length)
+    Gw: Array  # (E, w·b, P): ∂g/∂θ (the metric's parameters, leaf order)
+
+
+def structured(scheme, metric) -> bool:
+    """Whether the scheme gives the rule's derivatives in closed form for this metric."""
+    return hasattr(scheme, "fixed_tangent") and isinstance(metric, ParkBrockett | Klein)
+
+
+def element_terms(p: Problem, state) -> ElementTerms:
+    """:class:`ElementTerms` at ``state`` (the scheme's ``energy_hessian(mixed=True)``)."""
+    _, g, H, Gh, Gw = jax.vmap(
+        lambda loc, d: p.scheme.energy_hessian(loc, d, p.metric, mixed=True)
+    )(_windows(p, state), p.h)
+    return ElementTerms(H, g, Gh, Gw)
+
+
+def _assemble_vector(p: Problem, gl: Array, num_nodes: int) -> Array:
+    """Element vectors (E, w·b) → node vector (N, b), zero on the fixed variables."""
+    w, b = p.scheme.width, p.scheme.nvar
+    gl = gl.reshape(gl.shape[0], w, b)
+    e = jnp.arange(gl.shape[0])
+    g = jnp.zeros((num_nodes, b), gl.dtype)
+    for i in range(w):
+        g = g.at[e + i].add(gl[:, i])
+    return g * p.mask.astype(gl.dtype)
 
 
 def _banded_matvec(D, Ls, x):
@@ -60,6 +96,7 @@ def implicit_solution(
     anchor: Callable,
     scheme,
     num_nodes: int,
+    fixed_tangent: Callable | None = None,
 ) -> Callable:
     """Wrap a solver so that its solution differentiates implicitly.
 
@@ -76,6 +113,11 @@ def implicit_solution(
             replaced by their values from ``kf``.
         scheme: the discretisation (``retract``, ``nvar``, ``width``).
         num_nodes: number of nodes (static).
+        fixed_tangent: ``fixed_tangent(state, kf, dkf) -> (N, nvar)``, the
+            fixed variables' tangent in node increments; with it (and a
+            scheme and metric with closed-form mixed terms, :func:`structured`)
+            the rule needs no second-order autodiff, else it differentiates
+            the gradient by forward mode.
 
     Returns:
         ``solve(kf, metric, tol) -> (state, info)`` with the same primal values
@@ -98,11 +140,30 @@ def implicit_solution(
             p = problem(kf, metric)
             return _newton_linearize(p, anchor(state, kf), num_nodes, False)[3]
 
-        _, g_dot = jax.jvp(grad_z, (kf, metric), (dkf, dmetric))
-        if hessian is None:
-            _, D, Ls, _ = _newton_linearize(problem(kf, metric), state, num_nodes)
+        if fixed_tangent is not None and structured(scheme, metric):
+            # The gradient's derivatives in closed form: along the fixed
+            # variables (keyframe poses, end twists) they are the exact
+            # Hessian's columns there, in the step lengths and the metric the
+            # scheme's mixed terms. No second-order autodiff in the rule.
+            p = problem(kf, metric)
+            if isinstance(hessian, ElementTerms):
+                terms = jax.lax.stop_gradient(hessian)
+            else:
+                terms = element_terms(p, state)
+            D, Ls, _ = _assemble(p, terms.H, terms.g, num_nodes)
+            zeta = scheme.windows_vector(fixed_tangent(state, kf, dkf))
+            dh = jax.jvp(lambda k: problem(k, metric).h.h, (kf,), (dkf,))[1]
+            dtheta = [jnp.asarray(t) for t in jax.tree.leaves(dmetric)]
+            g_loc = jnp.einsum("eij,ej->ei", terms.H, zeta) + terms.Gh * dh[:, None]
+            for k, t in enumerate(dtheta):
+                g_loc = g_loc + terms.Gw[:, :, k] * t
+            g_dot = _assemble_vector(p, g_loc, num_nodes)
         else:
-            D, Ls = jax.lax.stop_gradient(hessian)
+            _, g_dot = jax.jvp(grad_z, (kf, metric), (dkf, dmetric))
+            if hessian is None:
+                _, D, Ls, _ = _newton_linearize(problem(kf, metric), state, num_nodes)
+            else:
+                D, Ls = jax.lax.stop_gradient(hessian)
 
         z_dot = -jax.lax.custom_linear_solve(
             lambda v: _banded_matvec(D, Ls, v),

@@ -22,11 +22,12 @@ from se3jax._compile import at_top_level, compiler_options
 from se3jax._expmap import _local as _expmap_local
 from se3jax._fd import FDScheme
 from se3jax._hermite import HermiteScheme
-from se3jax._implicit import implicit_solution
+from se3jax._implicit import element_terms, implicit_solution, structured
 from se3jax._keyframes import Keyframes
 from se3jax._metrics import Klein, LeftInvariant, Metric, ParkBrockett
 from se3jax._solvers import (
     Problem,
+    _assemble,
     _newton_linearize,
     energy,
     gauss_newton,
@@ -171,8 +172,13 @@ def _solve_impl(
             info["energy"] = energy(p, state)
         hessian = None  # the exact Hessian at the returned state, if formed
         if certify and blocks is None:
-            _, D, Ls, _ = _newton_linearize(p, state, nn)
-            hessian = blocks = (D, Ls)
+            if structured(scheme, metric):  # with the terms the gradient reuses
+                hessian = element_terms(problem(kf, metric), state)
+                D, Ls, _ = _assemble(p, hessian.H, hessian.g, nn)
+                blocks = (D, Ls)
+            else:
+                _, D, Ls, _ = _newton_linearize(p, state, nn)
+                hessian = blocks = (D, Ls)
         if blocks is not None:
             # (Newton's blocks are at `state`, or one polishing step from it:
             # good for the inertia, not for gradients.)
@@ -186,7 +192,10 @@ def _solve_impl(
     # Derivatives of the optimum by the implicit function theorem (_implicit.py),
     # not through the iterations.
     anchor = lambda state, kf: scheme.anchor(state, kf, key_idx)  # noqa: E731
-    solve = implicit_solution(run, problem, anchor, scheme, nn)
+    tangent = None
+    if hasattr(scheme, "fixed_tangent"):
+        tangent = lambda s, kf, dkf: scheme.fixed_tangent(s, kf, dkf, key_idx)  # noqa: E731
+    solve = implicit_solution(run, problem, anchor, scheme, nn, tangent)
     state, info = solve(kf, metric, tol)
     info = dict(info)
     info["energy"] = _solution_energy(problem, kf, metric, state, info["energy"])

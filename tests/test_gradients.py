@@ -135,27 +135,31 @@ def test_min_accel_gradient_wrt_coupled_metric():
 
 
 def test_forward_mode_through_a_certified_solve_matches_reverse_mode(monkeypatch):
-    # Forward mode through certify=True, against reverse mode
-    # through certify=False (which the finite-difference tests check): one
-    # compilation covers both rules. certify=True forms the exact Hessian at the
-    # solution for the inertia, and the implicit rule must reuse it, not form a
-    # second one. (Newton's own blocks are one polishing step from the
-    # solution, so with Newton the rule still forms its Hessian.)
+    # Forward mode through certify=True, against reverse mode through
+    # certify=False (which the finite-difference tests check): one compilation
+    # covers both rules. certify=True forms the exact Hessian and the mixed
+    # terms at the solution for the inertia, and the implicit rule must reuse
+    # them: it forms neither those terms nor an autodiff gradient of its own.
     import se3jax._implicit as imp
 
     calls = []
-    lin = imp._newton_linearize
+    terms, lin = imp.element_terms, imp._newton_linearize
 
-    def counting(p, state, num_nodes, with_hessian=True):
-        calls.append(with_hessian)
+    def counting_terms(p, state):
+        calls.append("element_terms")
+        return terms(p, state)
+
+    def counting_lin(p, state, num_nodes, with_hessian=True):
+        calls.append("newton_linearize")
         return lin(p, state, num_nodes, with_hessian)
 
-    monkeypatch.setattr(imp, "_newton_linearize", counting)
+    monkeypatch.setattr(imp, "element_terms", counting_terms)
+    monkeypatch.setattr(imp, "_newton_linearize", counting_lin)
     kf, ts = problem()
     metric = sj.ParkBrockett(1.3, 0.7)
     _, G = loss_fns("hermite", "pb")
     gk, gm = G(kf, metric)
-    calls.clear()  # loss_fns' certify=False trace forms its Hessian in the rule
+    calls.clear()  # loss_fns' certify=False trace forms its terms in the rule
     direction = kf.poses[2] @ sj.lie.hat(jnp.asarray(XI))
     dkf = jax.tree.map(jnp.zeros_like, kf)
     dkf = eqx.tree_at(lambda k: k.poses, dkf, dkf.poses.at[2].set(direction))
@@ -166,7 +170,7 @@ def test_forward_mode_through_a_certified_solve_matches_reverse_mode(monkeypatch
         return sampled_loss(sj.min_accel(kf, metric, certify=True), ts)
 
     _, jvp = jax.jit(lambda a, b: jax.jvp(loss, (a, b), (dkf, dmet)))(kf, metric)
-    assert calls and not any(calls), calls  # only the gradient, no Hessian
+    assert not calls, calls  # the certificate's terms, reused
     rev = (
         jnp.sum(gk.poses * dkf.poses)
         + jnp.sum(gk.times * dkf.times)
