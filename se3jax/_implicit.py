@@ -23,6 +23,13 @@ with the iteration count.
 
 The rule is exact only at a stationary point: differentiate converged solves
 (``traj.info["converged"]``).
+
+Where the scheme and metric allow (:func:`structured`), ``∂_θ ∇_z e · θ̇`` needs
+no autodiff: a keyframe pose or end twist is a fixed variable, so its column
+of the exact (unmasked) element Hessian is the derivative along it; the step
+lengths and the metric's parameters enter through closed-form mixed terms of
+the element Hessian (``energy_hessian(mixed=True)``). Otherwise the gradient is
+differentiated by forward mode.
 """
 
 from __future__ import annotations

@@ -290,8 +290,10 @@ def min_accel(
         a :class:`Trajectory` through every keyframe and every solved node, with
         ``info``: ``iterations``, ``converged`` (the stopping test really passed),
         ``energy`` (discrete), ``grad_norm``, ``stalled``, ``energy_history``
-        (the energy at each Gauss–Newton / Newton linearisation, NaN-padded to
-        ``max_iters + 1``), ``inertia`` (of the
+        (the energy at each accepted Gauss–Newton / Newton iterate, NaN-padded to
+        ``max_iters + 1``), ``warm_start_energy``, ``evaluations`` (Gauss–Newton and
+        Newton: the linearisations the loop made, accepted and rejected trials,
+        the warm start and the polishing step), ``inertia`` (of the
         exact Hessian over the free variables: positive, negative, zero) and
         ``is_minimum`` (Remark 4.1: that Hessian is positive definite; with
         ``certify``).
