@@ -44,7 +44,14 @@ from jaxtyping import Array
 
 from se3jax import _banded as bd
 from se3jax._metrics import Klein, ParkBrockett
-from se3jax._solvers import Problem, _assemble, _newton_linearize, _solve, _windows
+from se3jax._solvers import (
+    Problem,
+    _assemble,
+    _newton_linearize,
+    _solve,
+    _windows,
+    assemble_vector,
+)
 
 __all__ = ["ElementTerms", "element_terms", "implicit_solution", "structured"]
 
@@ -69,17 +76,6 @@ def element_terms(p: Problem, state) -> ElementTerms:
         lambda loc, d: p.scheme.energy_hessian(loc, d, p.metric, mixed=True)
     )(_windows(p, state), p.h)
     return ElementTerms(H, g, Gh, Gw)
-
-
-def _assemble_vector(p: Problem, gl: Array, num_nodes: int) -> Array:
-    """Element vectors (E, w·b) → node vector (N, b), zero on the fixed variables."""
-    w, b = p.scheme.width, p.scheme.nvar
-    gl = gl.reshape(gl.shape[0], w, b)
-    e = jnp.arange(gl.shape[0])
-    g = jnp.zeros((num_nodes, b), gl.dtype)
-    for i in range(w):
-        g = g.at[e + i].add(gl[:, i])
-    return g * p.mask.astype(gl.dtype)
 
 
 def _banded_matvec(D, Ls, x):
@@ -164,7 +160,7 @@ def implicit_solution(
             g_loc = jnp.einsum("eij,ej->ei", terms.H, zeta) + terms.Gh * dh[:, None]
             for k, t in enumerate(dtheta):
                 g_loc = g_loc + terms.Gw[:, :, k] * t
-            g_dot = _assemble_vector(p, g_loc, num_nodes)
+            g_dot = assemble_vector(p, g_loc, num_nodes)
         else:
             _, g_dot = jax.jvp(grad_z, (kf, metric), (dkf, dmetric))
             if hessian is None:

@@ -21,16 +21,12 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from se3jax._checks import is_concrete
-from se3jax._phi import cross
+from se3jax._phi import cross as _cross
 from se3jax._so3 import skew
 
 __all__ = ["Klein", "LeftInvariant", "Metric", "ParkBrockett"]
 
 _Twist = Float[Array, "*b 6"]
-
-
-def _cross(a: Array, b: Array) -> Array:
-    return cross(a, b)
 
 
 class Metric(eqx.Module):

@@ -31,10 +31,9 @@ _V6 = Float[Array, "*b 6"]
 def cross(a: _V3, b: _V3) -> _V3:
     """``a × b`` over the last axis, broadcasting (fuses into its neighbours).
 
-    Written out by components, under a jit so that each shape is traced once:
-    about half the operations of ``jnp.cross`` (which moves axes and
-    broadcasts first) and a fifth less compile time for the solver's
-    programs; the same products, summed in a different order.
+    Written out by components, under a jit so that each shape is traced
+    once: fewer operations than ``jnp.cross`` (which moves axes and
+    broadcasts first), so smaller programs; the same products.
     """
     a, b = jnp.broadcast_arrays(a, b)
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]

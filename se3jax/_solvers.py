@@ -25,7 +25,7 @@ from jaxtyping import Array, Bool, Float
 
 from se3jax import _banded as bd
 
-__all__ = ["Problem", "gauss_newton", "hessian_inertia", "newton"]
+__all__ = ["Problem", "assemble_vector", "gauss_newton", "hessian_inertia", "newton"]
 
 
 class Problem(NamedTuple):
@@ -62,18 +62,27 @@ def energy(p: Problem, state) -> Float[Array, ""]:
     )
 
 
+def assemble_vector(p: Problem, gl: Array, num_nodes: int) -> Array:
+    """Element vectors (E, w·b) → node vector (N, b), zero on the fixed variables."""
+    w, b = p.scheme.width, p.scheme.nvar
+    gl = gl.reshape(gl.shape[0], w, b)
+    e = jnp.arange(gl.shape[0])
+    g = jnp.zeros((num_nodes, b), gl.dtype)
+    for i in range(w):
+        g = g.at[e + i].add(gl[:, i])
+    return g * p.mask.astype(gl.dtype)
+
+
 def _assemble(p: Problem, H: Array, gl: Array, num_nodes: int):
     """Element matrices (E, w·b, w·b) and vectors (E, w·b) → banded blocks + gradient."""
     w, b = p.scheme.width, p.scheme.nvar
     E = H.shape[0]
     H = H.reshape(E, w, b, w, b)
-    gl = gl.reshape(E, w, b)
     e = jnp.arange(E)
-    g = jnp.zeros((num_nodes, b), H.dtype)
+    g = assemble_vector(p, gl, num_nodes)
     D = jnp.zeros((num_nodes, b, b), H.dtype)
     L1 = jnp.zeros((num_nodes - 1, b, b), H.dtype)
     for i in range(w):
-        g = g.at[e + i].add(gl[:, i])
         D = D.at[e + i].add(H[:, i, :, i, :])
         if i + 1 < w:
             L1 = L1.at[e + i].add(H[:, i + 1, :, i, :])
@@ -81,9 +90,8 @@ def _assemble(p: Problem, H: Array, gl: Array, num_nodes: int):
     if w == 3:
         L2 = jnp.zeros((num_nodes - 2, b, b), H.dtype).at[e].add(H[:, 2, :, 0, :])
         Ls.append(L2)
-    # Masking: fixed variables get identity rows/columns and zero gradient.
+    # Masking: fixed variables get identity rows/columns (and zero gradient).
     m = p.mask.astype(H.dtype)
-    g = g * m
     D = D * m[:, :, None] * m[:, None, :] + jax.vmap(jnp.diag)(1 - m)
     Ls = [
         Lk * m[k:, :, None] * m[: m.shape[0] - k, None, :] for k, Lk in enumerate(Ls, 1)
