@@ -19,16 +19,12 @@ its NaN/inf derivative at θ = 0 would poison the gradient through ``where``.
 Derivatives in closed form: all of these but ``coef_k`` belong to one family,
 ``F_n(s) = Σ_k (−s)^k / (2k + n)!`` (``sinc = F_1``, ``(1 − cos θ)/θ² = F_2``,
 ``(θ − sin θ)/θ³ = F_3``, ``coef_d = F_4``, ``coef_e = (F_4 − 3F_5)/2``), and
-``F_n' = (n F_{n+2} − F_{n+1}) / 2`` exactly (differentiate the series). Each
-function carries that rule as its ``custom_jvp``, so its derivatives of any
-order are a few multiply-adds of other members instead of JAX differentiating
-both branches, the double ``where`` and the trigonometry. That matters because
-the solver's linearisation differentiates Φ's coefficients twice at every
-quadrature point and the exact Hessian three times: measured (n = 5, default
-m, one problem, four quadrature points per step), the element Jacobians of a Gauss–Newton linearisation run in
-1.1–1.6 ms instead of 2.2 and the exact Hessian in 7.3–7.7 ms instead of 13.6,
-and third derivatives are accurate to 5e-12 where autodiff of the direct
-formulas lost 1.5e-3 near the switch (float32: 2e-5 against 170%).
+``F_n' = (n F_{n+2} − F_{n+1}) / 2`` exactly (differentiate the series). The
+family carries that rule as its ``custom_jvp``, so derivatives of any order are
+a few multiply-adds of other members instead of JAX differentiating both
+branches, the double ``where`` and the trigonometry: cheaper, and as accurate
+as the values at every order (the solver's linearisation differentiates Φ's
+coefficients twice at every quadrature point, the exact Hessian three times).
 Members past ``F_4`` occur only in derivatives; they are a 14-term Taylor
 polynomial up to θ = 4, above which the upward recurrence
 ``F_{n+2} = (1/n! − F_n)/s`` from ``F_1``, ``F_2`` is stable.
@@ -54,7 +50,9 @@ __all__ = [
     "FAMILY_SIZE",
     "coef_d",
     "coef_e",
+    "coef_e_from",
     "coef_k",
+    "coefficients",
     "family",
     "family_upto",
     "one_minus_cos_over_sq",
