@@ -120,8 +120,7 @@ def main(argv=None):
 
     def lin(k, s):
         p, _, nn = problem(k, m)
-        E, D, Ls, g = S._gn_linearize(p, s, nn)
-        return E, D, Ls, g  # all of it, or XLA drops the Jacobian
+        return S.gn_linearize(p, s, nn)  # all of it, or XLA drops the Jacobian
 
     def res(k, s):
         p = problem(k, m)[0]

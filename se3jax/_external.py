@@ -20,7 +20,7 @@ __all__ = ["solve_external"]
 
 
 def solve_external(
-    p: Problem, state0, num_nodes: int, max_iters: int, tol, solver: str
+    p: Problem, state0, num_nodes: int, max_iters, tol, solver: str, history_len: int
 ):
     """Minimise with optax L-BFGS or jaxopt Levenberg–Marquardt.
 
@@ -28,10 +28,11 @@ def solve_external(
         p: the problem (SPD metric).
         state0: warm-start state.
         num_nodes: number of nodes (static).
-        max_iters: iteration cap (static).
+        max_iters: iteration cap (a traced integer is fine).
         tol: relative tolerance: stop when ``|∇J| ≤ max(tol, √(32 eps)) ·
             |∇J(warm start)|``.
         solver: ``"lbfgs"`` or ``"jaxopt-lm"``.
+        history_len: length of the (NaN) ``energy_history`` (static).
 
     Returns:
         ``(state, info)``.
@@ -109,7 +110,7 @@ def solve_external(
         # default is matrix-free CG on JᵀJ products instead.
         lm = jaxopt.LevenbergMarquardt(
             residual,
-            maxiter=max_iters,
+            maxiter=1,  # unused: the loop below calls ``update`` itself
             tol=1e-300,
             xtol=0.0,
             gtol=0.0,
@@ -157,5 +158,5 @@ def solve_external(
         "grad_norm": gnorm,
         "decrement": jnp.asarray(jnp.nan, z.dtype),
         "stalled": jnp.asarray(False),
-        "energy_history": jnp.full((max_iters + 1,), jnp.nan, z.dtype),
+        "energy_history": jnp.full((history_len,), jnp.nan, z.dtype),
     }

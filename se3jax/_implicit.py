@@ -42,16 +42,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
-from se3jax import _banded as bd
 from se3jax._metrics import Klein, ParkBrockett
-from se3jax._solvers import (
-    Problem,
-    _assemble,
-    _newton_linearize,
-    _solve,
-    _windows,
-    assemble_vector,
-)
+from se3jax._operator import BandedOperator
+from se3jax._solvers import Problem, _windows, assemble_vector, newton_linearize
 
 __all__ = ["ElementTerms", "element_terms", "implicit_solution", "structured"]
 
@@ -78,14 +71,6 @@ def element_terms(p: Problem, state) -> ElementTerms:
     return ElementTerms(H, g, Gh, Gw)
 
 
-def _banded_matvec(D, Ls, x):
-    if len(Ls) == 2:  # pentadiagonal: regroup pairs of nodes into tridiagonal
-        n = D.shape[0]
-        D2, L2 = bd.group_pairs(D, Ls[0], Ls[1])
-        return bd.ungroup(bd.block_tridiag_matvec(D2, L2, bd.group_rhs(x)), n)
-    return bd.block_tridiag_matvec(D, Ls[0], x)
-
-
 def _zero_tangent(x):
     x = jnp.asarray(x)
     if jnp.issubdtype(x.dtype, jnp.inexact):
@@ -104,10 +89,11 @@ def implicit_solution(
     """Wrap a solver so that its solution differentiates implicitly.
 
     Args:
-        run: ``run(kf, metric, tol) -> (state, info, hessian)``, the
-            iterative solve (never differentiated); ``hessian`` is the masked
-            banded ``(D, Ls)`` of the exact Hessian at ``state`` when the
-            solve formed it anyway (the certificate), else None, and is then
+        run: ``run(kf, metric, controls) -> (state, info, hessian)``, the
+            iterative solve (never differentiated); ``hessian`` is what the
+            solve formed of the exact Hessian at ``state`` anyway (the
+            certificate): :class:`ElementTerms` or the masked
+            :class:`~se3jax._operator.BandedOperator`, else None; it is then
             reused instead of formed a second time.
         problem: ``problem(kf, metric) -> Problem`` with the energy's
             dependence on θ (step lengths from the times, the metric, the free
@@ -123,25 +109,26 @@ def implicit_solution(
             the gradient by forward mode.
 
     Returns:
-        ``solve(kf, metric, tol) -> (state, info)`` with the same primal values
-        as ``run`` and the implicit derivative of ``state`` (``info`` and
-        ``tol`` carry no derivative).
+        ``solve(kf, metric, controls) -> (state, info)`` with the same primal
+        values as ``run`` and the implicit derivative of ``state`` (``info``
+        and ``controls``, the tolerance and iteration cap, carry no
+        derivative).
     """
 
     @jax.custom_jvp
-    def solve(kf, metric, tol):
-        return run(kf, metric, tol)[:2]
+    def solve(kf, metric, controls):
+        return run(kf, metric, controls)[:2]
 
     @solve.defjvp
     def solve_jvp(primals, tangents):
-        kf, metric, tol = primals
+        kf, metric, controls = primals
         dkf, dmetric, _ = tangents
-        state, info, hessian = run(kf, metric, tol)
+        state, info, hessian = run(kf, metric, controls)
         state = jax.lax.stop_gradient(state)
 
         def grad_z(kf, metric):
             p = problem(kf, metric)
-            return _newton_linearize(p, anchor(state, kf), num_nodes, False)[3]
+            return newton_linearize(p, anchor(state, kf), num_nodes, False).gradient
 
         if fixed_tangent is not None and structured(scheme, metric):
             # The gradient's derivatives in closed form: along the fixed
@@ -153,7 +140,7 @@ def implicit_solution(
                 terms = jax.lax.stop_gradient(hessian)
             else:
                 terms = element_terms(p, state)
-            D, Ls, _ = _assemble(p, terms.H, terms.g, num_nodes)
+            operator = BandedOperator.from_elements(terms.H, scheme.width, p.mask)
             zeta = scheme.windows_vector(fixed_tangent(state, kf, dkf))
             dh = jax.jvp(lambda k: problem(k, metric).h.h, (kf,), (dkf,))[1]
             dtheta = [jnp.asarray(t) for t in jax.tree.leaves(dmetric)]
@@ -164,15 +151,13 @@ def implicit_solution(
         else:
             _, g_dot = jax.jvp(grad_z, (kf, metric), (dkf, dmetric))
             if hessian is None:
-                _, D, Ls, _ = _newton_linearize(problem(kf, metric), state, num_nodes)
+                p = problem(kf, metric)
+                operator = newton_linearize(p, state, num_nodes).operator
             else:
-                D, Ls = jax.lax.stop_gradient(hessian)
+                operator = jax.lax.stop_gradient(hessian)
 
         z_dot = -jax.lax.custom_linear_solve(
-            lambda v: _banded_matvec(D, Ls, v),
-            g_dot,
-            lambda _, b: _solve(D, Ls, b, spd=False)[0],
-            symmetric=True,
+            operator.mv, g_dot, lambda _, b: operator.solve(b)[0], symmetric=True
         )
 
         def place(kf, z):

@@ -26,13 +26,14 @@ from se3jax._implicit import element_terms, implicit_solution, structured
 from se3jax._keyframes import Keyframes
 from se3jax._metrics import Klein, LeftInvariant, Metric, ParkBrockett
 from se3jax._solvers import (
+    GaussNewton,
+    Newton,
     Problem,
-    _assemble,
-    _newton_linearize,
+    assemble,
     energy,
-    gauss_newton,
     hessian_inertia,
-    newton,
+    iterative_solve,
+    newton_linearize,
 )
 from se3jax._validate import guard, with_status
 
@@ -120,8 +121,26 @@ def _check_metric(metric: Metric, solver: str) -> None:
         )
 
 
+def history_length(max_iters: int) -> int:
+    """Length of ``info["energy_history"]``: a power of two ≥ ``max_iters + 1``, at least 64.
+
+    Static (it is a shape), but shared by every cap up to it, so that changing
+    ``max_iters`` within a bucket compiles nothing.
+    """
+    return max(64, 1 << int(max_iters).bit_length())
+
+
 def _solve_impl(
-    kf, metric, tol, *, scheme_name, m, solver, max_iters, certify, batch_chunk=None
+    kf,
+    metric,
+    controls,
+    *,
+    scheme_name,
+    m,
+    solver,
+    history_len,
+    certify,
+    batch_chunk=None,
 ):
     scheme = _SCHEMES[scheme_name]()
     # numpy (static): the implicit-derivative rule must not close over tracers.
@@ -133,7 +152,8 @@ def _solve_impl(
         mask = scheme.free_mask(kf, nn, key_idx)
         return Problem(scheme, metric, scheme.element_lengths(t_nodes, kf), mask, U)
 
-    def run(kf, metric, tol):
+    def run(kf, metric, controls):
+        tol, max_iters = controls
         dtype = kf.dtype
         t_nodes = node_times(kf.times, m)
         warm = _expmap_local(kf, 8)
@@ -159,30 +179,34 @@ def _solve_impl(
             scale = E0 if S is None else S
             return (tol * tol + 32 * fi.eps) * (scale + fi.tiny) + floor
 
-        blocks = None
-        if solver == "gauss-newton":
-            state, info, _ = gauss_newton(p, state0, nn, max_iters, threshold)
-        elif solver == "newton":
-            state, info, blocks = newton(p, state0, nn, max_iters, threshold)
+        operator = None  # the exact Hessian's banded matrix, if formed
+        if solver in ("gauss-newton", "newton"):
+            obj = GaussNewton() if solver == "gauss-newton" else Newton()
+            state, info, last = iterative_solve(
+                obj, p, state0, nn, max_iters, threshold, history_len
+            )
+            if solver == "newton":
+                operator = last
         else:
             from se3jax._external import solve_external
 
-            state, info = solve_external(p, state0, nn, max_iters, tol, solver)
+            state, info = solve_external(
+                p, state0, nn, max_iters, tol, solver, history_len
+            )
             info["warm_start_energy"] = energy(p, state0)
             info["energy"] = energy(p, state)
         hessian = None  # the exact Hessian at the returned state, if formed
-        if certify and blocks is None:
+        if certify and operator is None:
             if structured(scheme, metric):  # with the terms the gradient reuses
                 hessian = element_terms(problem(kf, metric), state)
-                D, Ls, _ = _assemble(p, hessian.H, hessian.g, nn)
-                blocks = (D, Ls)
+                operator = assemble(p, 0.0, hessian.H, hessian.g, nn).operator
             else:
-                _, D, Ls, _ = _newton_linearize(p, state, nn)
-                hessian = blocks = (D, Ls)
-        if blocks is not None:
-            # (Newton's blocks are at `state`, or one polishing step from it:
+                operator = newton_linearize(p, state, nn).operator
+                hessian = operator
+        if operator is not None:
+            # (Newton's matrix is at `state`, or one polishing step from it:
             # good for the inertia, not for gradients.)
-            n_pos, n_neg, n_zero = hessian_inertia(p, state, nn, blocks)
+            n_pos, n_neg, n_zero = hessian_inertia(p, operator)
             info["inertia"] = jnp.stack([n_pos, n_neg, n_zero])
             info["is_minimum"] = (n_neg == 0) & (n_zero == 0)
         return state, info, hessian
@@ -196,7 +220,7 @@ def _solve_impl(
     if hasattr(scheme, "fixed_tangent"):
         tangent = lambda s, kf, dkf: scheme.fixed_tangent(s, kf, dkf, key_idx)  # noqa: E731
     solve = implicit_solution(run, problem, anchor, scheme, nn, tangent)
-    state, info = solve(kf, metric, tol)
+    state, info = solve(kf, metric, controls)
     info = dict(info)
     info["energy"] = _solution_energy(problem, kf, metric, state, info["energy"])
     return scheme.trajectory(state, node_times(kf.times, m), info, kf)
@@ -236,7 +260,7 @@ def _jitted_solve(top_level: bool = False):
             "scheme_name",
             "m",
             "solver",
-            "max_iters",
+            "history_len",
             "certify",
             "batch_chunk",
         ),
@@ -275,7 +299,8 @@ def min_accel(
         solver: ``"gauss-newton"`` (default for SPD metrics), ``"newton"``
             (default for Klein; exact banded Hessian), ``"lbfgs"`` (optax) or
             ``"jaxopt-lm"`` (jaxopt Levenberg–Marquardt, dense Jacobian).
-        max_iters: iteration cap (static).
+        max_iters: iteration cap (a value, not a shape: changing it compiles
+            nothing below 63 iterations, see ``energy_history``).
         tol: relative tolerance; the banded solvers stop when the Gauss–Newton
             decrement ``gᵀH̃⁻¹g`` (``H̃`` the secant-corrected ``JᵀJ``; the
             energy still to be gained), or for
@@ -291,7 +316,7 @@ def min_accel(
         ``info``: ``iterations``, ``converged`` (the stopping test really passed),
         ``energy`` (discrete), ``grad_norm``, ``stalled``, ``energy_history``
         (the energy at each accepted Gauss–Newton / Newton iterate, NaN-padded to
-        ``max_iters + 1``), ``warm_start_energy``, ``evaluations`` (Gauss–Newton and
+        the next power of two above ``max_iters``, at least 64), ``warm_start_energy``, ``evaluations`` (Gauss–Newton and
         Newton: the linearisations the loop made, accepted and rejected trials,
         the warm start and the polishing step), ``inertia`` (of the
         exact Hessian over the free variables: positive, negative, zero) and
@@ -385,11 +410,11 @@ def min_accel(
     traj = _jitted_solve(at_top_level())(
         kf,
         metric,
-        tol,
+        (tol, jnp.asarray(max_iters, jnp.int32)),
         scheme_name=scheme,
         m=m,
         solver=solver,
-        max_iters=max_iters,
+        history_len=history_length(max_iters),
         certify=bool(certify),
         batch_chunk=None if batch_chunk is None else int(batch_chunk),
     )

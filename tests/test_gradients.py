@@ -143,7 +143,7 @@ def test_forward_mode_through_a_certified_solve_matches_reverse_mode(monkeypatch
     import se3jax._implicit as imp
 
     calls = []
-    terms, lin = imp.element_terms, imp._newton_linearize
+    terms, lin = imp.element_terms, imp.newton_linearize
 
     def counting_terms(p, state):
         calls.append("element_terms")
@@ -154,7 +154,7 @@ def test_forward_mode_through_a_certified_solve_matches_reverse_mode(monkeypatch
         return lin(p, state, num_nodes, with_hessian)
 
     monkeypatch.setattr(imp, "element_terms", counting_terms)
-    monkeypatch.setattr(imp, "_newton_linearize", counting_lin)
+    monkeypatch.setattr(imp, "newton_linearize", counting_lin)
     kf, ts = problem()
     metric = sj.ParkBrockett(1.3, 0.7)
     _, G = loss_fns("hermite", "pb")

@@ -251,11 +251,11 @@ def test_solver_meeting_nan_stops_and_says_so(dtype):
     tr = _jitted_solve()(
         kf,
         sj.ParkBrockett(),
-        jax.numpy.asarray(default_tol(dtype), dtype),
+        (jax.numpy.asarray(default_tol(dtype), dtype), jax.numpy.asarray(50)),
         scheme_name="hermite",
         m=4,
         solver="gauss-newton",
-        max_iters=50,
+        history_len=64,
         certify=False,
     )
     assert not bool(tr.info["converged"])

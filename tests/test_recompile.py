@@ -4,7 +4,7 @@ A listener on JAX's backend-compile event counts XLA compilations (the event
 also wraps loads from the persistent cache that tests/conftest.py sets up, so a
 cache hit counts too); after one call per configuration, calls with new values
 of the same shapes and dtypes (poses, times, twists, metric parameters,
-tolerance) must add none.
+tolerance, iteration cap) must add none.
 """
 
 import contextlib
@@ -49,7 +49,9 @@ CALLS = {
     ),
     "geodesic_path": lambda kf, a: sj.geodesic_path(kf).pose(kf.times[0] + 0.1),
     "min_accel": lambda kf, a: (
-        sj.min_accel(kf, sj.ParkBrockett(a, 2 * a), tol=a * 1e-9)
+        sj.min_accel(
+            kf, sj.ParkBrockett(a, 2 * a), tol=a * 1e-9, max_iters=int(20 + 5 * a)
+        )
         .pose(kf.times[1])
         .sum()
     ),
