@@ -15,7 +15,9 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Int
 
 from se3jax._keyframes import Keyframes
@@ -30,7 +32,7 @@ def num_valid(kf: Keyframes) -> int | Int[Array, ""]:
     return jnp.sum(kf.valid.astype(jnp.int32))
 
 
-def _twist_field(kfs: Sequence[Keyframes], name: str, dtype):
+def _twist_field(kfs: Sequence[Keyframes], name: str, dtype, xp=jnp):
     given = [getattr(k, name) is not None for k in kfs]
     if not any(given):
         return None
@@ -40,7 +42,9 @@ def _twist_field(kfs: Sequence[Keyframes], name: str, dtype):
             f"stack: {name} is given for some sets but not for sets {missing}; "
             "a batch shares one structure (give every set a twist, or none)"
         )
-    return jnp.stack([getattr(k, name).astype(dtype) for k in kfs])
+    return jnp.asarray(
+        xp.stack([xp.asarray(getattr(k, name)).astype(dtype) for k in kfs])
+    )
 
 
 def stack(kfs: Sequence[Keyframes], pad_to: int | None = None) -> Keyframes:
@@ -88,23 +92,29 @@ def stack(kfs: Sequence[Keyframes], pad_to: int | None = None) -> Keyframes:
             f"(n = {max(lengths)})"
         )
     dtype = jnp.result_type(*[k.dtype for k in kfs])
+    # Concrete sets are padded in numpy: per-set array operations dispatched one
+    # by one cost milliseconds each, thousands of them for a large batch.
+    concrete = not any(
+        isinstance(x, jax.core.Tracer) for k in kfs for x in jax.tree.leaves(k)
+    )
+    xp = np if concrete else jnp
     poses, times = [], []
     for k in kfs:
         extra = N - k.n
-        P = k.poses.astype(dtype)
-        t = k.times.astype(dtype)
+        P = xp.asarray(k.poses).astype(dtype)
+        t = xp.asarray(k.times).astype(dtype)
         step = (t[-1] - t[0]) / (k.n - 1)
-        poses.append(jnp.concatenate([P, jnp.broadcast_to(P[-1], (extra, 4, 4))]))
+        poses.append(xp.concatenate([P, xp.broadcast_to(P[-1], (extra, 4, 4))]))
         times.append(
-            jnp.concatenate([t, t[-1] + step * jnp.arange(1, extra + 1, dtype=dtype)])
+            xp.concatenate([t, t[-1] + step * xp.arange(1, extra + 1, dtype=dtype)])
         )
-    valid = jnp.arange(N)[None, :] < jnp.asarray(lengths)[:, None]
+    valid = np.arange(N)[None, :] < np.asarray(lengths)[:, None]
     return Keyframes(
-        jnp.stack(poses),
-        jnp.stack(times),
-        _twist_field(kfs, "twist_start", dtype),
-        _twist_field(kfs, "twist_end", dtype),
-        valid=valid,
+        jnp.asarray(xp.stack(poses)),
+        jnp.asarray(xp.stack(times)),
+        _twist_field(kfs, "twist_start", dtype, xp),
+        _twist_field(kfs, "twist_end", dtype, xp),
+        valid=jnp.asarray(valid),
     )
 
 

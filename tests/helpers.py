@@ -1,8 +1,22 @@
 """Shared problem generators for the interpolation tests."""
 
+import functools
+
+import jax
 import numpy as np
 
 import se3jax as sj
+
+
+@functools.cache
+def _exp():
+    # One compiled exp: the generators call it thousands of times per batch,
+    # where op-by-op dispatch costs milliseconds a call.
+    return jax.jit(sj.lie.exp)
+
+
+def _np_exp(xi):
+    return np.asarray(_exp()(np.asarray(xi, np.float64)))
 
 
 def paper_keyframes(dtype=np.float64):
@@ -28,8 +42,7 @@ def random_keyframes(
     """
     rng = np.random.default_rng(seed)
     poses = []
-    T = sj.lie.exp(np.concatenate([rng.normal(size=3), rng.normal(size=3) * spread]))
-    T = T0 = np.asarray(T)
+    T = T0 = _np_exp(np.concatenate([rng.normal(size=3), rng.normal(size=3) * spread]))
     for _ in range(n):
         poses.append(T)
         ax = rng.normal(size=3)
@@ -37,9 +50,9 @@ def random_keyframes(
         ang = rng.uniform(0.2, 1.0) * max_rel_angle
         step = np.concatenate([ang * ax, rng.normal(size=3) * spread])
         if cumulative:
-            T = T @ np.asarray(sj.lie.exp(step))
+            T = T @ _np_exp(step)
         else:
-            T = T0 @ np.asarray(sj.lie.exp(step * 0.5))
+            T = T0 @ _np_exp(step * 0.5)
     times = np.cumsum(np.concatenate([[0.0], rng.uniform(0.3, 1.0, size=n - 1)]))
     ts = tw = None
     if twists:

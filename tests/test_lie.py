@@ -1,5 +1,7 @@
 """se3jax.lie: identities, Jacobians, grad safety at 0 and π, dtypes, shapes."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import jaxlie
@@ -145,12 +147,23 @@ def test_derivatives_finite_at_singular_points(theta, dtype):
     T = L.exp(xi)
     for f, x in [(L.exp, xi), (L.log, T), (L.dexp, xi), (L.dexp_inv, xi)]:
         for jac in (jax.jacfwd, jax.jacrev):
-            g = jac(f)(x)
+            g = _jitted(jac, f)(x)
             assert g.dtype == dtype
             assert np.isfinite(g).all(), (f.__name__, jac.__name__, theta)
     # Second order (Newton's Hessians go through these).
-    h = jax.hessian(lambda x: jnp.sum(L.exp(x) ** 2) + jnp.sum(L.dexp(x) ** 2))(xi)
+    h = _jitted(jax.hessian, _exp_dexp_sq)(xi)
     assert np.isfinite(h).all()
+
+
+def _exp_dexp_sq(x):
+    return jnp.sum(L.exp(x) ** 2) + jnp.sum(L.dexp(x) ** 2)
+
+
+@functools.cache
+def _jitted(transform, f):
+    # One program per derivative, shared by every angle (same shapes), rather
+    # than op-by-op dispatch of the derivative's many small operations.
+    return jax.jit(transform(f))
 
 
 def test_exp_jacobian_at_zero_is_hat_basis():
