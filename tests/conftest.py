@@ -61,13 +61,28 @@ def tol(dtype, f64=1e-10, f32=1e-4):
     return f64 if np.dtype(dtype) == np.float64 else f32
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _release_compiled_code():
-    """Drop compiled executables after each test module.
+def _memory_maps() -> int | None:
+    try:
+        with open("/proc/self/maps", "rb") as f:
+            return sum(1 for _ in f)
+    except OSError:
+        return None
 
-    Every XLA CPU executable holds a few thousand memory mappings; a whole
-    suite's worth exceeds Linux's default ``vm.max_map_count`` (65530) and XLA
-    aborts. Clearing the caches between modules keeps the count bounded.
+
+_MAPS_LIMIT = 30_000  # well below Linux's default vm.max_map_count (65530)
+
+
+@pytest.fixture(autouse=True)
+def _release_compiled_code():
+    """Drop compiled executables when the process holds too many memory maps.
+
+    Every XLA CPU executable holds a few thousand memory mappings; a module's
+    worth can exceed Linux's default ``vm.max_map_count`` and XLA aborts.
+    Clearing only when the count is high keeps programs that later tests share
+    compiled (clearing re-traces and re-lowers them); where the count cannot
+    be read, every test clears.
     """
     yield
-    jax.clear_caches()
+    maps = _memory_maps()
+    if maps is None or maps > _MAPS_LIMIT:
+        jax.clear_caches()

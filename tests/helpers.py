@@ -15,7 +15,8 @@ def _exp():
     return jax.jit(sj.lie.exp)
 
 
-def _np_exp(xi):
+def np_exp(xi):
+    """``sj.lie.exp`` of one twist as a float64 numpy matrix (one compiled program)."""
     return np.asarray(_exp()(np.asarray(xi, np.float64)))
 
 
@@ -42,7 +43,7 @@ def random_keyframes(
     """
     rng = np.random.default_rng(seed)
     poses = []
-    T = T0 = _np_exp(np.concatenate([rng.normal(size=3), rng.normal(size=3) * spread]))
+    T = T0 = np_exp(np.concatenate([rng.normal(size=3), rng.normal(size=3) * spread]))
     for _ in range(n):
         poses.append(T)
         ax = rng.normal(size=3)
@@ -50,9 +51,9 @@ def random_keyframes(
         ang = rng.uniform(0.2, 1.0) * max_rel_angle
         step = np.concatenate([ang * ax, rng.normal(size=3) * spread])
         if cumulative:
-            T = T @ _np_exp(step)
+            T = T @ np_exp(step)
         else:
-            T = T0 @ _np_exp(step * 0.5)
+            T = T0 @ np_exp(step * 0.5)
     times = np.cumsum(np.concatenate([[0.0], rng.uniform(0.3, 1.0, size=n - 1)]))
     ts = tw = None
     if twists:

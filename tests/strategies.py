@@ -1,9 +1,8 @@
 """Hypothesis strategies for poses and twists, near-identity and near-π included."""
 
 import numpy as np
+from helpers import np_exp
 from hypothesis import strategies as st
-
-import se3jax as sj
 
 
 @st.composite
@@ -39,4 +38,4 @@ def twists(draw, max_angle=np.pi, scale=3.0):
 @st.composite
 def poses(draw):
     """Random poses as 4x4 float64 numpy arrays (rotation up to π)."""
-    return np.asarray(sj.lie.exp(draw(twists())))
+    return np_exp(draw(twists()))

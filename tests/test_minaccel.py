@@ -17,15 +17,6 @@ from scipy.interpolate import CubicSpline
 
 import se3jax as sj
 
-
-@pytest.fixture(autouse=True)
-def _release_compiled_code_each_test():
-    """This module compiles more executables than one process can map (it hit
-    vm.max_map_count inside XLA with the per-module clearing of conftest)."""
-    yield
-    jax.clear_caches()
-
-
 L = sj.lie
 TS = np.linspace(0.0, 1.0, 1001)
 
@@ -197,7 +188,8 @@ def test_max_iters_one_is_not_converged():
 
 
 def test_klein_stationary_planar_rotation():
-    tr = paper_solve("hermite", 8, metric="klein", solver="newton")
+    # m = 4: the Klein program of test_klein_is_bi_invariant (n = 3, m = 4).
+    tr = paper_solve("hermite", 4, metric="klein", solver="newton")
     info = tr.info
     assert bool(info["converged"])
     assert float(info["grad_norm"]) < 1e-6
@@ -226,7 +218,7 @@ def _solve_random(kf, metric, solver=None):
 
 @pytest.mark.slow
 def test_klein_is_bi_invariant():
-    kf = random_keyframes(21, n=4)
+    kf = random_keyframes(21, n=3)
     C = _random_C(3)
     ts = np.linspace(kf.times[0], kf.times[-1], 51)
     ref = _solve_random(kf, sj.Klein())

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import np_exp
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from strategies import poses as pose_strategy
@@ -32,7 +33,7 @@ def problems(draw, n):
     T = draw(pose_strategy())
     poses = [T]
     for _ in range(n - 1):
-        T = T @ np.asarray(L.exp(draw(twists())))
+        T = T @ np_exp(draw(twists()))
         poses.append(T)
     steps = draw(st.lists(st.floats(0.3, 1.5), min_size=n - 1, max_size=n - 1))
     times = np.cumsum([draw(st.floats(-1, 1)), *steps])
@@ -153,11 +154,10 @@ def test_expmap_bi_invariant(chart, n, side, data):
     )
 
 
-@functools.cache
 def klein_solve():
-    return jax.jit(
-        lambda k: sj.min_accel(k, sj.Klein(), samples_per_segment=M, certify=False)
-    )
+    # An eager call, as test_minaccel's Klein tests make it (n = 3, m = 4): one
+    # program for all of them (the persistent cache shares it across files).
+    return lambda k: sj.min_accel(k, sj.Klein(), samples_per_segment=M, certify=False)
 
 
 @pytest.mark.slow
