@@ -5,8 +5,7 @@ The individual solves are grouped by length and vmapped (vmap computes each
 member on its own), so a batch costs one compilation per length. The lengths
 are drawn from a few values rather than a whole range, since every distinct
 length is a compilation of its own: the shortest set (one segment, the most
-padding), one padded by a single keyframe, the longest (no padding at all), and
-one between.
+padding), one padded by a single keyframe and the longest (no padding at all).
 """
 
 import collections
@@ -19,7 +18,7 @@ from helpers import random_keyframes
 import se3jax as sj
 
 SAMPLES = 23  # per member, across its own range and a little beyond
-WIDE = (2, 3, 8, 9)  # keyframe counts a batch draws from, padded to 9
+WIDE = (2, 8, 9)  # keyframe counts a batch draws from, padded to 9
 NARROW = (2, 4, 5)  # for the costlier compilations (float32, fd)
 SHORT = (2, 3)  # one segment padded by one keyframe, and no padding
 

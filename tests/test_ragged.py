@@ -45,7 +45,7 @@ def test_stack_rejects_bad_batches():
         sj.Keyframes(a.poses, a.times, valid=jnp.ones(a.n))
 
 
-# Each length in a case is a compilation. The wide padding (2, 3, 8, 9) is
+# Each length in a case is a compilation. The wide padding (2, 8, 9) is
 # checked with both end twists given; a missing end twist (a natural end, which
 # must sit at the last real keyframe, not at the padding) with one segment
 # padded by one keyframe and one set not padded.
