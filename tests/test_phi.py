@@ -20,6 +20,12 @@ from se3jax import lie as L
 jax.config.update("jax_enable_x64", True)
 
 
+def _hessian(f):
+    # Forward over forward: the same autodiff Hessian as jax.hessian (forward
+    # over reverse), a smaller program to compile for these few inputs.
+    return jax.jacfwd(jax.jacfwd(f))
+
+
 def _pair(theta, seed, dtype=np.float64):
     rng = np.random.default_rng(seed)
     axis = rng.normal(size=3)
@@ -157,7 +163,7 @@ def test_structured_jacobian_is_exact(metric, step, dtype):
 @pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
 def test_element_map_curvature_is_exact(dtype):
     # energy_hessian's second derivative of x → y = (Δ', V₀', m₁') in closed
-    # form (_ymap_curvature) against jax.hessian through the matrix log, on
+    # form (_ymap_curvature) against autodiff through the matrix log, on
     # its own: in the element Hessian it is a fraction of MᵀHyM. Angles 0,
     # below the Taylor thresholds, generic, near π.
     from se3jax._hermite import _element_map, _ymap_curvature
@@ -184,7 +190,7 @@ def test_element_map_curvature_is_exact(dtype):
                 [dl, V[0] + x[0, 6:], P.dexp_inv_apply(dl, V[1] + x[1, 6:])]
             )
 
-        return jax.hessian(lambda x: gy @ ymap(x))(jnp.zeros(24, a0.dtype))
+        return _hessian(lambda x: gy @ ymap(x))(jnp.zeros(24, a0.dtype))
 
     def closed(a0, rel, V, gy):
         g0 = exp(a0)
@@ -209,7 +215,7 @@ def test_element_map_curvature_is_exact(dtype):
 )
 def test_structured_hessian_is_exact(metric, dtype):
     # Newton, the certificate and the implicit gradient use
-    # HermiteScheme.energy_hessian; it must equal jax.hessian of the exact
+    # HermiteScheme.energy_hessian; it must equal the autodiff Hessian of the exact
     # retracted element energy, whatever the metric and relative pose:
     # random, near the identity, near π; on valid and on ragged steps.
     from se3jax._hermite import HermiteData, HermiteScheme
@@ -243,7 +249,7 @@ def test_structured_hessian_is_exact(metric, dtype):
             return sc.element_energy(sc.retract_local((g, V), x), d, metric)
 
         x0 = jnp.zeros((2, 12), dtype)
-        ref = exact(x0), jax.grad(exact)(x0).reshape(24), jax.hessian(exact)(x0)
+        ref = exact(x0), jax.grad(exact)(x0).reshape(24), _hessian(exact)(x0)
         return sc.energy_hessian((g, V), d, metric), (*ref[:2], ref[2].reshape(24, 24))
 
     # (Ragged data only: the valid-step path differs by the final factor.)
