@@ -1,8 +1,9 @@
 """An independent reference for minimum-acceleration motions under Park–Brockett.
 
-With ``W = diag(αI, βI)`` rotation and translation decouple (see DESIGN.md,
-"Mathematics"), so the optimum is built from two classical pieces, with scipy
-only (no se3jax numerics):
+With ``W = diag(αI, βI)`` rotation and translation decouple (the left-invariant
+metric is the product of SO(3)'s and ℝ³'s, since |v| = |Rᵀṗ| = |ṗ|), so the
+optimum is built from two classical pieces, with scipy only (no se3jax
+numerics):
 
 * translation: the world position ``p(t)`` is the C² cubic spline through the
   keyframe positions with clamped end slopes ``R(t₁) v₁`` and ``R(tₙ) v₂``

@@ -64,7 +64,7 @@ def test_chunked_min_accel_maps_over_chunks():
     # 7 members in chunks of at most 3: k = 3 chunks of 3, two padded members.
     # (That chunked solves and their gradients equal unchunked ones is checked
     # on ragged batches, on compilations those tests make anyway:
-    # tests/test_ragged_min_accel.py.)
+    # tests/test_ragged_min_accel.py, tests/test_ragged_gradient.py.)
     kf = jax.tree.map(
         lambda *x: jnp.stack(x), *[random_keyframes(100 + i, n=4) for i in range(7)]
     )

@@ -1,6 +1,7 @@
 """Ragged batches: sj.stack pads keyframe sets of different lengths, and the
 closed-form methods' result for a padded member equals its own unpadded solve
-(min_accel: tests/test_ragged_min_accel.py; the fixtures: tests/ragged.py).
+(min_accel: tests/test_ragged_min_accel.py, test_ragged_solvers.py,
+test_ragged_gradient.py; the fixtures: tests/ragged.py).
 """
 
 import jax.numpy as jnp
