@@ -15,7 +15,8 @@ time (``jit(...).lower(...).compile()`` with ``sj.compiler_options()`` for
 all), median run time, iterations, the converged flag, and the largest node
 pose and energy differences from ``sj.min_accel``. All in one process, so the
 ratios compare like with like. ``--quick``: B = 1 only, fewer repeats;
-``--print``: print the section, write nothing.
+``--print``: print the section, write nothing. A full run takes about an
+hour on a busy 2-core machine, most of it timing optimistix at B = 64.
 """
 
 from __future__ import annotations
@@ -153,16 +154,10 @@ def measure(fn, kf, batched, repeats):
     return tc, median_time(lambda: c(kf), repeats), out
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="BENCHMARKS.md")
-    ap.add_argument("--quick", action="store_true", help="B = 1 only, fewer repeats")
-    ap.add_argument("--print", action="store_true", help="print only, write nothing")
-    a = ap.parse_args(argv)
-    sizes = (1,) if a.quick else (1, 64)
-    repeats = 2 if a.quick else 5
-    head = f"Machine: {machine()}."
-    res = {}  # (name, B) -> compile, run, iterations, linearisations, converged, diffs
+def run_all(sizes, repeats):
+    """``{(case, B): (compile s, run s, iterations, linearisations, converged
+    fraction, pose diff, energy diff, relative energy diff)}``."""
+    res = {}
     for B in sizes:
         kfb = keyframe_batch(B, N_KEYS)[0]
         kf = kfb if B > 1 else jax.tree.map(lambda x: x[0], kfb)
@@ -183,6 +178,13 @@ def main(argv=None):
                 float(np.max(np.abs(E / ref[1] - 1))),
             )
             print(name, B, res[name, B], flush=True)
+    return res
+
+
+def report(res, head, quick, busy):
+    """The BENCHMARKS.md section from run_all's results (kept apart from the
+    measurement, so the text can be regenerated from a logged run)."""
+    sizes = sorted({B for _, B in res})
     rows = [
         f"| {name} | {B} | {tc:.1f} | {1e3 * t:.2f} | {1e3 * t / B:.2f} | {it} | "
         f"{lins} | {conv:.0%} | {dp:.1e} | {dE:.1e} ({rE:.0e}) |"
@@ -199,23 +201,44 @@ def main(argv=None):
     def ratio(name, B, i):
         return res[name, B][i] / res[GN, B][i]
 
-    peers = [k for k in res if k[0] != GN]
+    def per_problem(name, B):
+        return f"{1e3 * res[name, B][1] / B:.0f}"
+
+    def agree(names):
+        dp = max(res[k][5] for k in res if k[0] in names)
+        return dp, max(res[k][7] for k in res if k[0] in names)
+
     all_conv = all(res[k][4] == 1 for k in res)
     at1 = (
-        f" (at B = 1: {ratio(OGN, 1, 1):.1f}×, {ratio(OLM, 1, 1):.1f}×, "
-        f"{ratio(JLM, 1, 1):.1f}×)"
+        f" (at B = 1: {ratio(OGN, 1, 1):.0f}×, {ratio(OLM, 1, 1):.0f}×, "
+        f"{ratio(JLM, 1, 1):.0f}×)"
         if Bmax > 1
         else ""
     )
-    dpose = max(res[k][5] for k in peers)
+    (dpo, dEo), (dpj, dEj) = agree((OGN, OLM)), agree((JLM,))
 
     def per_lin(name):  # run time per linearisation of the slowest member
         return res[name, Bmax][1] / res[name, Bmax][3]
 
+    batching = ""
+    if Bmax > 1:
+        batching = (
+            f" Batching pays for se3jax ({per_problem(GN, 1)} → "
+            f"{per_problem(GN, Bmax)} ms per problem from B = 1 to {Bmax}, "
+            f"rounded) and jaxopt-lm ({per_problem(JLM, 1)} → "
+            f"{per_problem(JLM, Bmax)}), not for optimistix (GaussNewton "
+            f"{per_problem(OGN, 1)} → {per_problem(OGN, Bmax)}, "
+            f"LevenbergMarquardt {per_problem(OLM, 1)} → {per_problem(OLM, Bmax)}): "
+            f"its cost per step grows under vmap (GaussNewton: {res[OGN, 1][3]} "
+            f"and {res[OGN, Bmax][3]} steps), and the vmapped loop runs every "
+            "member until the slowest stops (LevenbergMarquardt: "
+            f"{res[OLM, 1][3]} and {res[OLM, Bmax][3]}, rejected trials "
+            "included)."
+        )
     reading = [
-        f"At B = {Bmax} optimistix's GaussNewton takes {ratio(OGN, Bmax, 1):.1f}× "
-        f"and its LevenbergMarquardt {ratio(OLM, Bmax, 1):.1f}× the run time of "
-        f"se3jax's banded Gauss–Newton, jaxopt-lm {ratio(JLM, Bmax, 1):.1f}×{at1}; "
+        f"At B = {Bmax} optimistix's GaussNewton takes {ratio(OGN, Bmax, 1):.0f}× "
+        f"and its LevenbergMarquardt {ratio(OLM, Bmax, 1):.0f}× the run time of "
+        f"se3jax's banded Gauss–Newton, jaxopt-lm {ratio(JLM, Bmax, 1):.0f}×{at1}; "
         f"they compile in {ratio(OGN, Bmax, 0):.1f}×, {ratio(OLM, Bmax, 0):.1f}× "
         f"and {ratio(JLM, Bmax, 0):.1f}× its time.",
         (
@@ -223,28 +246,30 @@ def main(argv=None):
             if all_conv
             else "Not every member converged (see the table)"
         )
-        + ", and the peers' optima agree with `sj.min_accel`'s to "
-        f"{dpose:.0e} in the node poses and "
-        f"{max(res[k][7] for k in peers):.0e} relative in the energy"
+        + f"; optimistix's optima agree with `sj.min_accel`'s to {dpo:.0e} in the "
+        f"node poses and {dEo:.0e} relative in the energy, jaxopt-lm's (its "
+        f"looser relative-gradient test) to {dpj:.0e} and {dEj:.0e}"
         + (
-            ', far below the discretisation error at m = 4 ("Solvers on one problem").'
-            if dpose < 1e-6
+            ', all far below the discretisation error at m = 4 ("Solvers on one '
+            'problem").'
+            if max(dpo, dpj) < 1e-6
             else "."
         ),
-        f"Per linearisation (run time over the slowest member's count: "
+        f"Per linearisation (run time over the slowest member's count, "
         f"{res[OGN, Bmax][3]} and {res[OLM, Bmax][3]} against {res[GN, Bmax][3]}) "
-        f"optimistix's steps cost {per_lin(OGN) / per_lin(GN):.1f}× and "
-        f"{per_lin(OLM) / per_lin(GN):.1f}× se3jax's: they materialise the "
+        f"optimistix's steps cost {per_lin(OGN) / per_lin(GN):.0f}× and "
+        f"{per_lin(OLM) / per_lin(GN):.0f}× se3jax's: each materialises the "
         f"{r_len.shape[0]} × {z_len.shape[0]} Jacobian (the free variables padded "
-        "to a fixed size, as in `solve_external`) by forward mode and "
-        "factorise it by dense QR (LevenbergMarquardt the damped stack "
-        "[J; √λ I]), where se3jax assembles the banded normal equations from "
-        "closed-form element Jacobians.",
+        "to a fixed size, as in `solve_external`) from `jax.linearize`'s linear "
+        "function, lineax applying it to every basis vector, and factorises it by "
+        "dense QR (LevenbergMarquardt the damped stack [J; √λ I]), where se3jax "
+        "assembles the banded normal equations from closed-form element "
+        "Jacobians." + batching,
     ]
     lines = [
         head,
         "Command: `python scripts/benchmark_peer.py"
-        + (" --quick" if a.quick else "")
+        + (" --quick" if quick else "")
         + "`.",
         "",
         f"se3jax's default min_accel problem (hermite, Park–Brockett, m = {M}, "
@@ -253,18 +278,23 @@ def main(argv=None):
         f"{optx.__version__} as `solver='jaxopt-lm'` poses it for jaxopt: the "
         "free variables in tangent coordinates around the same warm start, the "
         "residual the concatenation of the element residuals. optimistix runs "
-        "with its default dense linear solves (QR of the forward-mode Jacobian; "
-        f"it does not know the banded structure), rtol = atol = {RTOL:g} (its "
-        f"Cauchy test on the step and on every residual), max_steps {MAX_STEPS}. "
-        "Compile is `jit(...).lower(...).compile()` with `sj.compiler_options()` "
-        "for all; B = 1 is `jit`, B = 64 `jit(vmap)`; run times are medians "
-        "after a warm-up. Iterations are accepted steps (jaxopt-lm: all its "
-        "updates); linearisations count "
-        "every residual-and-Jacobian evaluation (rejected trials, and for "
-        "se3jax the warm start and polishing step, included). Differences are "
-        "against `sj.min_accel` in the same run, largest over the batch: node "
-        "poses (rotation angle + position distance) and energy (absolute, "
-        "relative in brackets).",
+        "with its default dense linear solves (QR; it does not know the banded "
+        f"structure), rtol = atol = {RTOL:g} (its Cauchy test on the step and on "
+        f"every residual), max_steps {MAX_STEPS}. Compile is "
+        "`jit(...).lower(...).compile()` with `sj.compiler_options()` for all; "
+        "B = 1 is `jit`, B = 64 `jit(vmap)`; run times are medians after a "
+        "warm-up. Iterations are accepted steps (jaxopt-lm: all its updates); "
+        "linearisations count every residual-and-Jacobian evaluation (rejected "
+        "trials, and for se3jax the warm start and polishing step, included). "
+        "Differences are against `sj.min_accel` in the same run, largest over "
+        "the batch: node poses (rotation angle + position distance) and energy "
+        "(absolute, relative in brackets)."
+        + (
+            " The machine was busy (load average above its core count): absolute "
+            "times are inflated and the ratios noisier than usual."
+            if busy
+            else ""
+        ),
         "",
         "| solver | B | compile (s) | run (ms) | per problem (ms) | iterations "
         "(max) | linearisations (max) | converged | pose diff | energy diff |",
@@ -273,7 +303,19 @@ def main(argv=None):
         "",
         " ".join(reading),
     ]
-    body = "\n".join(lines)
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="BENCHMARKS.md")
+    ap.add_argument("--quick", action="store_true", help="B = 1 only, fewer repeats")
+    ap.add_argument("--print", action="store_true", help="print only, write nothing")
+    a = ap.parse_args(argv)
+    head = f"Machine: {machine()}."
+    busy = os.getloadavg()[0] > (os.cpu_count() or 1)
+    res = run_all((1,) if a.quick else (1, 64), 2 if a.quick else 5)
+    body = report(res, head, a.quick, busy)
     print(body)
     if not a.print:
         write_section(

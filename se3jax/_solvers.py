@@ -267,6 +267,7 @@ class _BacktrackingDescent(eqx.Module):
         raise NotImplementedError
 
     def init(self, p: Problem, y0, num_nodes: int, history_len: int) -> SolverState:
+        """The state before the first step: nothing evaluated, the warm start ``y0`` next."""
         dtype = _dtype(p)
         b, mem = p.scheme.nvar, self.memory
         inf = jnp.asarray(jnp.inf, dtype)
