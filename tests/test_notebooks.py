@@ -1,21 +1,11 @@
-"""The notebooks run top to bottom from a fresh kernel, and are committed run.
+"""The notebooks run top to bottom from a fresh kernel, and are committed run
+(the learning notebook runs in test_notebook_learning.py; tests/nbrun.py)."""
 
-The kernel is the interpreter running the tests (a kernelspec written to a
-temporary ``JUPYTER_PATH``), so the notebooks see this checkout's se3jax and its
-dev dependencies whatever kernels the machine has installed.
-"""
-
-import json
-import sys
 from pathlib import Path
 
 import nbformat
 import pytest
-from nbclient import NotebookClient
-
-ROOT = Path(__file__).resolve().parents[1]
-NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
-KERNEL = "se3jax-tests"
+from nbrun import LEARNING, NOTEBOOKS, install_kernel, run_notebook
 
 
 def _ids(path: Path) -> str:
@@ -45,28 +35,10 @@ def test_committed_with_outputs(path):
 
 @pytest.fixture
 def kernel_name(tmp_path, monkeypatch):
-    spec = tmp_path / "jupyter" / "kernels" / KERNEL
-    spec.mkdir(parents=True)
-    argv = [sys.executable, "-m", "ipykernel_launcher", "-f", "{connection_file}"]
-    spec.joinpath("kernel.json").write_text(
-        json.dumps({"argv": argv, "display_name": KERNEL, "language": "python"})
-    )
-    monkeypatch.setenv("JUPYTER_PATH", str(tmp_path / "jupyter"))
-    return KERNEL
+    return install_kernel(tmp_path, monkeypatch)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=_ids)
+@pytest.mark.parametrize("path", [p for p in NOTEBOOKS if p != LEARNING], ids=_ids)
 def test_notebook_runs(path, kernel_name, tmp_path):
-    """Run in a fresh kernel, in a scratch directory; any cell error fails."""
-    nb = nbformat.read(path, as_version=4)
-    work = tmp_path / "run"
-    work.mkdir()
-    client = NotebookClient(
-        nb,
-        timeout=900,
-        kernel_name=kernel_name,
-        resources={"metadata": {"path": str(work)}},
-    )
-    client.execute()  # raises CellExecutionError on the first failing cell
-    assert not list(work.iterdir())  # the notebooks write nothing into the cwd
+    run_notebook(path, kernel_name, tmp_path)
