@@ -25,11 +25,11 @@ from se3jax._hermite import HermiteScheme
 from se3jax._implicit import element_terms, implicit_solution, structured
 from se3jax._keyframes import Keyframes
 from se3jax._metrics import Klein, LeftInvariant, Metric, ParkBrockett
+from se3jax._operator import BandedOperator
 from se3jax._solvers import (
     GaussNewton,
     Newton,
     Problem,
-    assemble,
     energy,
     hessian_inertia,
     iterative_solve,
@@ -42,6 +42,7 @@ __all__ = ["SOLVERS", "min_accel"]
 SOLVERS = ("gauss-newton", "newton", "lbfgs", "jaxopt-lm")
 _MINIMISERS = ("gauss-newton", "lbfgs", "jaxopt-lm")
 _SCHEMES = {"hermite": HermiteScheme, "fd": FDScheme}
+_BANDED = {"gauss-newton": GaussNewton, "newton": Newton}
 _DEFAULT_ITERS = {"gauss-newton": 50, "newton": 50, "lbfgs": 2000, "jaxopt-lm": 200}
 
 
@@ -180,10 +181,9 @@ def _solve_impl(
             return (tol * tol + 32 * fi.eps) * (scale + fi.tiny) + floor
 
         operator = None  # the exact Hessian's banded matrix, if formed
-        if solver in ("gauss-newton", "newton"):
-            obj = GaussNewton() if solver == "gauss-newton" else Newton()
+        if solver in _BANDED:
             state, info, last = iterative_solve(
-                obj, p, state0, nn, max_iters, threshold, history_len
+                _BANDED[solver](), p, state0, nn, max_iters, threshold, history_len
             )
             if solver == "newton":
                 operator = last
@@ -199,7 +199,7 @@ def _solve_impl(
         if certify and operator is None:
             if structured(scheme, metric):  # with the terms the gradient reuses
                 hessian = element_terms(problem(kf, metric), state)
-                operator = assemble(p, 0.0, hessian.H, hessian.g, nn).operator
+                operator = BandedOperator.from_elements(hessian.H, scheme.width, p.mask)
             else:
                 operator = newton_linearize(p, state, nn).operator
                 hessian = operator
@@ -299,8 +299,9 @@ def min_accel(
         solver: ``"gauss-newton"`` (default for SPD metrics), ``"newton"``
             (default for Klein; exact banded Hessian), ``"lbfgs"`` (optax) or
             ``"jaxopt-lm"`` (jaxopt Levenberg–Marquardt, dense Jacobian).
-        max_iters: iteration cap (a value, not a shape: changing it compiles
-            nothing below 63 iterations, see ``energy_history``).
+        max_iters: iteration cap, a value rather than a shape: caps from 1 to
+            63 share one compiled program, 64 to 127 the next, and so on (the
+            length of ``energy_history``).
         tol: relative tolerance; the banded solvers stop when the Gauss–Newton
             decrement ``gᵀH̃⁻¹g`` (``H̃`` the secant-corrected ``JᵀJ``; the
             energy still to be gained), or for
@@ -316,7 +317,8 @@ def min_accel(
         ``info``: ``iterations``, ``converged`` (the stopping test really passed),
         ``energy`` (discrete), ``grad_norm``, ``stalled``, ``energy_history``
         (the energy at each accepted Gauss–Newton / Newton iterate, NaN-padded to
-        the next power of two above ``max_iters``, at least 64), ``warm_start_energy``, ``evaluations`` (Gauss–Newton and
+        the next power of two above ``max_iters``, at least 64),
+        ``warm_start_energy``, ``evaluations`` (Gauss–Newton and
         Newton: the linearisations the loop made, accepted and rejected trials,
         the warm start and the polishing step), ``inertia`` (of the
         exact Hessian over the free variables: positive, negative, zero) and

@@ -38,9 +38,11 @@ __all__ = [
     "Linearisation",
     "Newton",
     "Problem",
+    "assemble",
     "assemble_vector",
     "energy",
     "gn_linearize",
+    "hessian_inertia",
     "iterative_solve",
     "newton_linearize",
 ]
@@ -219,7 +221,6 @@ class SolverState(eqx.Module):
     converged: Array
     stalled: Array
     done: Array
-    capped: Array  # stopped at max_iters
     E_out: Array  # energy at the returned point (differs from lin after polishing)
     thr: Array  # stopping threshold (set from the first evaluation)
     E0: Array  # energy at the warm start
@@ -296,7 +297,6 @@ class _BacktrackingDescent(eqx.Module):
             converged=no,
             stalled=no,
             done=no,
-            capped=no,
             E_out=inf,
             thr=inf,
             E0=inf,
@@ -381,7 +381,6 @@ class _BacktrackingDescent(eqx.Module):
             converged=converged | c.converged,
             stalled=stalled,
             done=c.polish | stalled | capped,
-            capped=capped,
             E_out=jnp.where(polish_ok, tl.energy, lin.energy),
             thr=thr,
             E0=jnp.where(c.first, tl.energy, c.E0),
