@@ -3,15 +3,11 @@
 The Gauss–Newton linearisation is a long chain of small element-wise
 operations (cross products, Taylor coefficients, their forward-mode
 derivatives), which XLA fuses into large loop kernels. On CPU, XLA's newer
-MLIR fusion emitters take 1.6–1.8x as long to compile such kernels as the
-classic elemental emitter (measured, n = 5, Gauss–Newton, hermite: one
-configuration compiles in 17–19 s instead of 27–33 s,
-``scripts/benchmark_hotpath.py``; XLA's part of a B = 64 batch 32 s instead of
-50–57 s, ``scripts/benchmark_compile.py``). The code they produce runs 12–18%
-faster in that batch (644–686 against 779–783 ms), so the classic emitter pays
-off for a program called up to about 130–270 times (the compile time saved
-over the run time lost, in that batch), JAX's defaults for one called more.
-se3jax compiles its own entry points (eager calls) with the classic emitter.
+MLIR fusion emitters compile such kernels much more slowly than the classic
+elemental emitter, and the code they produce runs only a little faster, so
+the classic emitter wins for a program called a few hundred times or fewer
+(BENCHMARKS.md, "Compile time: where it goes"). se3jax compiles its own entry
+points (eager calls) with the classic emitter.
 
 The options apply only to a computation se3jax compiles itself (an eager call
 of :func:`se3jax.min_accel`). A user who jits a function around se3jax (for
@@ -39,7 +35,8 @@ _OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 @functools.cache
 def _supported() -> bool:
     # A jaxlib that does not know the option (older or newer than the one
-    # measured) rejects it at compile time; then compile with the defaults.
+    # se3jax was written against) rejects it at compile time; then compile
+    # with the defaults.
     try:
         jax.jit(lambda: 0.0, compiler_options=dict(_OPTIONS)).lower().compile()
     except Exception:  # any rejection means "not supported"

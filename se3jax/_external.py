@@ -54,10 +54,8 @@ def solve_external(
     valid = jnp.arange(mask.shape[0]) < nfree
     g0 = jax.grad(f)(z0)
     # The banded solvers' test is floored at 32 eps relative energy; the same
-    # floor on |g|/|g₀| is its square root. Below it the gradient is rounding
-    # (measured: |g| stalls at 1.5e-6 = 3e-9 |g₀| for jaxopt-lm and 5e-7 for
-    # L-BFGS on one n = 3 problem, around a tol of 1e-9 that decided
-    # ``converged`` by luck).
+    # floor on |g|/|g₀| is its square root. Below it the gradient is rounding,
+    # and a smaller tolerance would decide ``converged`` by chance.
     rtol = jnp.maximum(tol, jnp.sqrt(32 * jnp.finfo(z0.dtype).eps))
     gtol = rtol * jnp.sqrt(jnp.sum(g0 * g0))
 

@@ -17,8 +17,8 @@ that matches the exact curve's pose and body twist at both ends (as in
 fourth-order accurate in between. The rotation is exact to rounding (its
 Hermite cubic is linear); only the translation carries the interpolation
 error, ≈ 2e-4 |Δp| θ⁴/S⁵ for a segment that rotates by θ and translates by
-|Δp| (measured in float64): at the default S = 16, 1.2e-9 |Δp| for θ = π/2,
-1.6e-8 |Δp| for θ = 3 (``tests/test_geodesic.py`` checks θ = π/2).
+|Δp|: at the default S = 16 about 1e-9 |Δp| for θ = π/2
+(``tests/test_geodesic.py`` checks it).
 """
 
 from __future__ import annotations

@@ -39,15 +39,11 @@ __all__ = ["HermiteScheme"]
 
 # Gauss–Legendre points per step. Three integrate degree 5 exactly, so the
 # energy's quadrature error is O(h⁶) against the elements' O(h⁴) pose error
-# (paper's example: discrete against continuous energy 1.1e-5 relative at
-# m = 4, 1.2e-7 at m = 8; 64 random n = 5 sets at m = 4: max difference of
-# pose matrix entries from the m = 32 solution 1.645e-2 with three points,
-# 1.647e-2 with four), and the linearisation, which is per point, costs a
-# quarter less than with four.
-# Two are not enough (measured): they under-integrate the acceleration's
-# nonlinear terms, and Gauss–Newton drove a two-point energy 11% below the
-# four-point optimum (with 12 residuals per step, as many as a node's free
-# variables; three give 18).
+# (a fourth point does not change the solution's error), and the
+# linearisation, which is per point, costs a quarter less than with four.
+# Two are not enough: they under-integrate the acceleration's nonlinear
+# terms, and with 12 residuals per step, as many as a node's free variables,
+# the discrete minimum drops below the true one (three give 18 residuals).
 QUAD_POINTS = 3
 
 

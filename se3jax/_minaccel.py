@@ -65,10 +65,8 @@ def residual_factor(W):
     ``L_vvᵀ (A_v + W_vv⁻¹ W_vω A_ω)``, for a spatial inertia ``√m (A_v − ĉ A_ω)``,
     the acceleration of the centre of mass, which is nearly linear in the node
     positions. Plain Cholesky in ``(ω, v)`` order mixes A_v into the rotational
-    row instead and Gauss–Newton then converges linearly (measured: 50
-    iterations without converging on a coupled inertia; with this factor the
-    energy settles in 5 and the decrement test passes in 18). For Park–Brockett
-    both are ``diag(√α, √β)``.
+    row instead, and Gauss–Newton then converges only linearly on a coupled
+    inertia. For Park–Brockett both are ``diag(√α, √β)``.
     """
     perm = jnp.array([3, 4, 5, 0, 1, 2])
     Lr = jnp.linalg.cholesky(W[perm][:, perm])
@@ -88,9 +86,9 @@ def _rounding_energy(kf, metric: Metric, t_nodes):
     """Energy of a rounding-level covariant acceleration: a floor for the stopping test.
 
     A body at rest away from the origin (identical poses, zero twists) has an
-    energy that is pure rounding, and so is its decrement: measured 4.5e-41
-    and 3.4e-42 for a pose one unit from the origin, where the relative test
-    alone never passes and the exact answer came back with converged=False.
+    energy that is pure rounding, and so is its decrement: the relative test
+    alone would never pass, and the exact answer would come back with
+    converged=False.
     Acceleration scales ``10 eps (1/h² + |ω|/h)`` and ``10 eps (|p|/h² + |v|/h)``
     (h the shortest step, |p| the largest keyframe position, |ω|, |v| the end
     twists): unit-consistent, and far below any motion that is not rounding.

@@ -98,7 +98,7 @@ def describe_fault(code) -> str | list:
 
 
 def _kf_flags(xp, poses, times, tol):
-    """Per-keyframe flags ``(len(_KF_KINDS), ..., n)`` and the measured errors."""
+    """Per-keyframe flags ``(len(_KF_KINDS), ..., n)`` and the errors found."""
     R = poses[..., :3, :3]
     finite = xp.all(xp.isfinite(poses), axis=(-2, -1))
     RtR = xp.einsum("...ji,...jk->...ik", R, R)
