@@ -11,7 +11,7 @@ from se3jax._compile import compiler_options
 from se3jax._expmap import expmap_spline
 from se3jax._geodesic import geodesic_path
 from se3jax._keyframes import Keyframes
-from se3jax._metrics import Klein, LeftInvariant, Metric, ParkBrockett
+from se3jax._metrics import Klein, LeftInvariant, Metric, ParkBrockett, ProductMetric
 from se3jax._minaccel import min_accel
 from se3jax._ragged import stack, unstack
 from se3jax._trajectory import Trajectory
@@ -25,6 +25,7 @@ __all__ = [
     "LeftInvariant",
     "Metric",
     "ParkBrockett",
+    "ProductMetric",
     "Trajectory",
     "compiler_options",
     "describe_fault",

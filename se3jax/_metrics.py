@@ -24,7 +24,7 @@ from se3jax._checks import is_concrete
 from se3jax._phi import cross as _cross
 from se3jax._so3 import skew
 
-__all__ = ["Klein", "LeftInvariant", "Metric", "ParkBrockett"]
+__all__ = ["Klein", "LeftInvariant", "Metric", "ParkBrockett", "ProductMetric"]
 
 _Twist = Float[Array, "*b 6"]
 
@@ -43,6 +43,15 @@ class Metric(eqx.Module):
     def matrix(self) -> Float[Array, "6 6"]:
         """The 6x6 form W, ``(ω, v)`` order."""
         raise NotImplementedError
+
+    def product_parts(self):
+        """``(J, β, isotropic)`` if W is ``blockdiag(J, βI)`` by construction, else None.
+
+        Static in structure (decided by the metric's type, not its values):
+        under such a W the minimum-acceleration problem splits into a
+        rotation problem under J and a Euclidean one for the position.
+        """
+        return None
 
     def is_positive_definite(self) -> Bool[Array, ""]:
         """Whether W is positive definite (a traced boolean for LeftInvariant)."""
@@ -127,6 +136,9 @@ class ParkBrockett(Metric):
     def is_positive_definite(self) -> Bool[Array, ""]:
         return (self.alpha > 0) & (self.beta > 0)
 
+    def product_parts(self):
+        return self.alpha * jnp.eye(3, dtype=self.alpha.dtype), self.beta, True
+
     def inner(self, a: _Twist, b: _Twist) -> Float[Array, "*b"]:
         alpha, beta = self.alpha.astype(a.dtype), self.beta.astype(a.dtype)
         return alpha * jnp.sum(a[..., :3] * b[..., :3], -1) + beta * jnp.sum(
@@ -205,6 +217,11 @@ class LeftInvariant(Metric):
         return self.W
 
     @staticmethod
+    def product(J: ArrayLike, beta: ArrayLike = 1.0) -> ProductMetric:
+        """``W = blockdiag(J, βI)``, flagged as such: see :class:`ProductMetric`."""
+        return ProductMetric(J, beta)
+
+    @staticmethod
     def spatial_inertia(
         mass: ArrayLike, inertia_com: ArrayLike, com: ArrayLike
     ) -> LeftInvariant:
@@ -227,3 +244,51 @@ class LeftInvariant(Metric):
             [[Ic - m * c @ c, m * c], [-m * c, m * jnp.eye(3, dtype=m.dtype)]]
         )
         return LeftInvariant(W)
+
+
+class ProductMetric(Metric):
+    """``W = blockdiag(J, βI₃)``: a rotational inertia J and an isotropic translational weight.
+
+    The metric of SO(3) under J times Euclidean ℝ³ (``|v| = |ṗ|`` for the body
+    velocity ``v = Rᵀṗ``), so :func:`se3jax.min_accel` solves it split: the
+    position is the clamped cubic spline of the keyframe positions and the
+    rotation a Riemannian cubic on SO(3) under J. ``ParkBrockett(α, β)`` is
+    the case ``J = αI``. Values are traced, so the structure is declared by
+    the type (``LeftInvariant.product(J, β)``); ``LeftInvariant(W)`` with the
+    same matrix is solved as a coupled SE(3) problem.
+
+    Args:
+        J: ``(3, 3)`` symmetric rotational block.
+        beta: translational weight.
+
+    Raises:
+        ValueError: J not of shape (3, 3); concrete values not finite, not
+            symmetric or singular.
+    """
+
+    J: Float[Array, "3 3"]
+    beta: Float[Array, ""]
+
+    def __init__(self, J: ArrayLike, beta: ArrayLike = 1.0):
+        J = jnp.asarray(J)
+        if J.shape != (3, 3):
+            raise ValueError(f"ProductMetric: J must have shape (3, 3), got {J.shape}")
+        if not jnp.issubdtype(J.dtype, jnp.floating):
+            J = J.astype(float)
+        self.J = J
+        self.beta = jnp.asarray(beta, dtype=jnp.result_type(J.dtype, beta))
+        self.definite = None
+        if is_concrete(J) and is_concrete(self.beta):
+            from se3jax._validate import metric_messages
+
+            msgs = metric_messages(self, False, J.dtype)
+            if msgs:
+                raise ValueError("ProductMetric: " + "; ".join(msgs))
+
+    def matrix(self) -> Float[Array, "6 6"]:
+        z = jnp.zeros((3, 3), self.J.dtype)
+        b = self.beta.astype(self.J.dtype) * jnp.eye(3, dtype=self.J.dtype)
+        return jnp.block([[self.J, z], [z, b]])
+
+    def product_parts(self):
+        return self.J, self.beta, False

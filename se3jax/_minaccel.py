@@ -278,6 +278,7 @@ def min_accel(
     certify: bool = False,
     checks: str = "raise",
     batch_chunk: int | None = None,
+    decouple: bool | None = None,
 ):
     """Minimum-acceleration motion through keyframes (Žefran & Kumar §4).
 
@@ -339,6 +340,16 @@ def min_accel(
             hundreds (256 is a good value; see README "Large batches"); it
             adds about 1.8 s of tracing. Only the innermost vmapped axis is
             chunked. Results do not depend on it beyond rounding.
+
+        decouple: solve a product metric (``ParkBrockett``,
+            ``LeftInvariant.product(J, β)``) split (static): the position is
+            the clamped cubic spline of the keyframe positions, exact, and the
+            rotation a Riemannian cubic on SO(3) under J with the chosen
+            scheme's elements (3 + 3 variables per node instead of 6 + 6).
+            Default ``None``: split wherever the metric allows it and the
+            scheme is ``"hermite"``; ``False`` solves the coupled SE(3)
+            problem (discretised in the position too). The returned
+            trajectory's ``method`` is ``"min_accel-split"`` when split.
 
     Raises:
         ValueError: unknown scheme, solver or checks, bad samples_per_segment,
@@ -407,6 +418,29 @@ def min_accel(
         need_spd=solver in _MINIMISERS,
         solver=solver,
     )
+    splits = metric.product_parts() is not None and scheme == "hermite"
+    if decouple is None:
+        decouple = splits
+    elif decouple and not splits:
+        raise ValueError(
+            "min_accel: decouple=True needs a product metric (ParkBrockett or "
+            "LeftInvariant.product(J, beta)) and scheme='hermite'; got "
+            f"{type(metric).__name__} with scheme={scheme!r}"
+        )
+    if decouple:
+        from se3jax._split import jitted_split
+
+        traj = jitted_split(at_top_level())(
+            kf,
+            metric,
+            (tol, jnp.asarray(max_iters, jnp.int32)),
+            m=m,
+            solver=solver,
+            history_len=history_length(max_iters),
+            certify=bool(certify),
+            batch_chunk=None if batch_chunk is None else int(batch_chunk),
+        )
+        return with_status(traj, status)
     traj = _jitted_solve(at_top_level())(
         kf,
         metric,

@@ -31,14 +31,17 @@ _V6 = Float[Array, "*b 6"]
 def cross(a: _V3, b: _V3) -> _V3:
     """``a × b`` over the last axis, broadcasting (fuses into its neighbours).
 
-    Written out by components, under a jit so that each shape is traced
-    once: fewer operations than ``jnp.cross`` (which moves axes and
-    broadcasts first), so smaller programs; the same products.
+    As ``roll(a * roll(b) − roll(a) * b)`` (rolls by one component): three
+    rolls and three element-wise operations, fewer operations than
+    ``jnp.cross`` or a component-wise formula, so smaller programs; under a
+    jit so that each shape is traced once.
     """
     a, b = jnp.broadcast_arrays(a, b)
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return jnp.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
+
+    def roll(x):  # (x₁, x₂, x₀)
+        return jnp.concatenate([x[..., 1:], x[..., :1]], -1)
+
+    return roll(a * roll(b) - roll(a) * b)
 
 
 def rotate(R: Float[Array, "*b 3 3"], x: _V3) -> _V3:

@@ -8,6 +8,11 @@ has one base ``A₁`` and ``c₀ = ξ_i``; the local chart, the piecewise geodes
 and the Hermite minimum-acceleration elements have ``G_k`` the pose at τ_k and
 ``c₀ = 0``.
 
+A trajectory from a decoupled solve (a product metric, :mod:`se3jax._split`)
+carries its world position separately: ``positions`` holds a cubic in ℝ³ per
+piece, the bases have zero translation and ξ zero translational part, and
+the pose is ``(G_k exp(ξ_k) rotation, p_k(t − τ_k))``.
+
 Derivatives are exact: the body twist is ``V = Φ(ξ) ξ̇`` and its rate
 ``V̇ = Φ(ξ) ξ̈ + DΦ(ξ)[ξ̇] ξ̇``, the directional derivative taken by forward-mode
 autodiff through the closed-form Φ.
@@ -22,7 +27,7 @@ from jaxtyping import Array, ArrayLike, Float, Int
 
 from se3jax._compile import entry_jit
 from se3jax._metrics import Metric
-from se3jax._phi import dexp_apply, twist_and_rate
+from se3jax._phi import cross, dexp_apply, twist_and_rate
 from se3jax._se3 import exp
 
 __all__ = ["Trajectory"]
@@ -42,6 +47,8 @@ class Trajectory(eqx.Module):
             all K. Set for members of a ragged batch (:func:`se3jax.stack`): the
             pieces past it are padding, never evaluated, and ``t1`` is
             ``knots[num_pieces]``.
+        positions: ``(K, 4, 3)`` cubic coefficients of the world position on
+            each piece, or None (the position is that of ``G_k exp(ξ_k)``).
 
     Outside ``[t0, t1]`` the end pieces' polynomials are extrapolated.
     """
@@ -52,6 +59,7 @@ class Trajectory(eqx.Module):
     info: dict = eqx.field(default_factory=dict)
     method: str = eqx.field(static=True, default="")
     num_pieces: Int[Array, ""] | None = None
+    positions: Float[Array, "K 4 3"] | None = None
 
     def _last_piece(self):
         if self.num_pieces is None:
@@ -66,21 +74,22 @@ class Trajectory(eqx.Module):
         return k, t - self.knots[k]
 
     def _coords(self, t: ArrayLike):
-        """ξ, ξ̇, ξ̈ at t, and the piece index."""
+        """ξ, ξ̇, ξ̈ at t, the piece index, and the world position's p, ṗ, p̈ (or None)."""
         k, s = self._locate(t)
-        c = self.coeffs[k]  # (..., 4, 6)
-        s_ = s[..., None]
-        xi = c[..., 0, :] + s_ * (
-            c[..., 1, :] + s_ * (c[..., 2, :] + s_ * c[..., 3, :])
-        )
-        dxi = c[..., 1, :] + s_ * (2 * c[..., 2, :] + 3 * s_ * c[..., 3, :])
-        ddxi = 2 * c[..., 2, :] + 6 * s_ * c[..., 3, :]
-        return k, xi, dxi, ddxi
+        xi, dxi, ddxi = _cubic(self.coeffs[k], s)
+        pos = None if self.positions is None else _cubic(self.positions[k], s)
+        return k, xi, dxi, ddxi, pos
 
     def _curve(self) -> Trajectory:
         # The curve alone (no diagnostics): what the jitted evaluations take.
         return Trajectory(
-            self.knots, self.bases, self.coeffs, {}, self.method, self.num_pieces
+            self.knots,
+            self.bases,
+            self.coeffs,
+            {},
+            self.method,
+            self.num_pieces,
+            self.positions,
         )
 
     def pose(self, t: ArrayLike) -> Float[Array, "*t 4 4"]:
@@ -141,19 +150,50 @@ class Trajectory(eqx.Module):
 
 # One compiled program per evaluation (and shape) when called eagerly, instead
 # of a dispatch per operation.
+def _cubic(c, s):
+    # Value, first and second derivative of c₀ + c₁s + c₂s² + c₃s³ (c: (..., 4, d)).
+    s = s[..., None]
+    x = c[..., 0, :] + s * (c[..., 1, :] + s * (c[..., 2, :] + s * c[..., 3, :]))
+    dx = c[..., 1, :] + s * (2 * c[..., 2, :] + 3 * s * c[..., 3, :])
+    return x, dx, 2 * c[..., 2, :] + 6 * s * c[..., 3, :]
+
+
+def _body(R, x):
+    # Rᵀx: a world vector in body axes.
+    return jnp.sum(R * x[..., :, None], -2)
+
+
 @entry_jit
 def _pose(traj: Trajectory, t):
-    k, xi, _, _ = traj._coords(t)
-    return traj.bases[k] @ exp(xi)
+    k, xi, _, _, pos = traj._coords(t)
+    g = traj.bases[k] @ exp(xi)
+    if pos is None:
+        return g
+    return g.at[..., :3, 3].set(pos[0])
 
 
 @entry_jit
 def _twist(traj: Trajectory, t):
-    _, xi, dxi, _ = traj._coords(t)
-    return dexp_apply(xi, dxi)
+    k, xi, dxi, _, pos = traj._coords(t)
+    V = dexp_apply(xi, dxi)
+    if pos is None:
+        return V
+    R = (traj.bases[k] @ exp(xi))[..., :3, :3]
+    return jnp.concatenate([V[..., :3], _body(R, pos[1])], -1)
 
 
 @entry_jit
 def _twist_and_rate(traj: Trajectory, t):
-    _, xi, dxi, ddxi = traj._coords(t)
-    return twist_and_rate(xi, dxi, ddxi)
+    k, xi, dxi, ddxi, pos = traj._coords(t)
+    V, Vd = twist_and_rate(xi, dxi, ddxi)
+    if pos is None:
+        return V, Vd
+    # v = Rᵀṗ, v̇ = Rᵀp̈ − ω × v (Ṙ = R ω̂).
+    R = (traj.bases[k] @ exp(xi))[..., :3, :3]
+    w = V[..., :3]
+    v = _body(R, pos[1])
+    vd = _body(R, pos[2]) - cross(w, v)
+    return (
+        jnp.concatenate([w, v], -1),
+        jnp.concatenate([Vd[..., :3], vd], -1),
+    )

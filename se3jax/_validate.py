@@ -296,7 +296,7 @@ def _staged_messages(fn: str, n: int) -> list[str]:
 
 def _placeholder(kf, metric):
     """A trivially valid problem of the same structure (for bad vmap members)."""
-    from se3jax._metrics import LeftInvariant, ParkBrockett
+    from se3jax._metrics import LeftInvariant, ParkBrockett, ProductMetric
 
     dt = kf.dtype
     eye = jnp.broadcast_to(jnp.eye(4, dtype=dt), kf.poses.shape)
@@ -312,6 +312,12 @@ def _placeholder(kf, metric):
             )
     if isinstance(metric, ParkBrockett):
         metric0 = jax.tree.map(jnp.ones_like, metric)
+    elif isinstance(metric, ProductMetric):
+        metric0 = eqx.tree_at(
+            lambda m: (m.J, m.beta),
+            metric,
+            (jnp.eye(3, dtype=metric.J.dtype), jnp.ones_like(metric.beta)),
+        )
     elif isinstance(metric, LeftInvariant):
         metric0 = eqx.tree_at(lambda m: m.W, metric, jnp.eye(6, dtype=metric.W.dtype))
     else:
