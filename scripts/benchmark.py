@@ -8,7 +8,7 @@ table; the gradient case 5 is ``scripts/benchmark_batching.py``):
 1. Throughput: problems per second of ``expmap_spline`` (fit plus 100 pose
    evaluations) and ``min_accel`` (Gauss–Newton, both schemes) over batch
    sizes, keyframe counts and samples per segment, in float64 and float32,
-   each with its max pose error against a tight reference (hermite m = 64,
+   each with its max pose error against a tight reference (split m = 128,
    first members of the batch).
 2. Scaling in samples (``scripts/benchmark_scaling.py``): one problem, m from
    8 to 1024, the fitted exponent of run time against the number of nodes.
@@ -85,7 +85,13 @@ def expmap_fn(kf):
 
 
 def min_accel_fn(
-    scheme="hermite", m=None, solver=None, metric=None, certify=False, max_iters=None
+    scheme="hermite",
+    m=None,
+    solver=None,
+    metric=None,
+    certify=False,
+    max_iters=None,
+    decouple=None,
 ):
     def fn(kf):
         tr = sj.min_accel(
@@ -96,6 +102,7 @@ def min_accel_fn(
             solver=solver,
             certify=certify,
             max_iters=max_iters,
+            decouple=decouple,
         )
         out = tr.pose(sample_times(kf)), tr.info["converged"]
         # The certificate as an output: a program that drops it lets XLA
@@ -124,14 +131,14 @@ def measure(fn, kf, repeats, once_if_failed=False):
 _REFS = {}
 _REF_FN = jax.jit(lambda k: min_accel_fn("hermite", REF_M)(k))
 SOLVERS = ("gauss-newton", "newton", "lbfgs", "jaxopt-lm")
-REF_M = 64  # hermite samples per segment of the tight reference
+REF_M = 128  # samples per segment of the tight reference (the split solve)
 
 
 def reference_poses(sets):
-    """Poses of a tight reference at each set's ``sample_times``: hermite m = 64.
+    """Poses of a tight reference at each set's ``sample_times``: the split solve at m = 128.
 
-    Its error against the independent solve_bvp optimum is ~2e-7 (m = 32 gives
-    3e-6 and the order is 4; tests/test_minaccel_reference.py); solve_bvp itself
+    Its position is exact and its rotation fourth order (about 1e-8 at
+    m = 128 on these sets, from the m = 32 and 64 errors); solve_bvp itself
     is not used as the reference because on some random sets its mesh grows
     until the factorisation runs out of memory.
     """
@@ -280,15 +287,18 @@ def case_accuracy(quick, repeats, png):
     kf, sets = keyframe_batch(B, n, seed=7)
     refs = reference_poses(sets)
     pts = []
-    for scheme, ms in (
-        ("hermite", (2, 4) if quick else (2, 4, 8, 16, 32)),
-        ("fd", (8,) if quick else (8, 16, 32, 64)),
+    for name, scheme, decouple, ms in (
+        ("split", "hermite", True, (2, 4) if quick else (2, 4, 8, 16, 32, 64)),
+        ("hermite", "hermite", False, (4,) if quick else (4, 8, 16, 32)),
+        ("fd", "fd", False, (8,) if quick else (8, 16, 32, 64)),
     ):
         for m in ms:
-            c_s, r_s, out, _ = measure(min_accel_fn(scheme, m), kf, repeats)
+            c_s, r_s, out, _ = measure(
+                min_accel_fn(scheme, m, decouple=decouple), kf, repeats
+            )
             P = np.asarray(out[0])
             err = max(pose_error(P[i], refs[i]) for i in range(B))
-            pts.append((f"se3jax {scheme} m={m}", r_s / B, err, c_s))
+            pts.append((f"se3jax {name} m={m}", r_s / B, err, c_s))
             print(pts[-1], flush=True)
     for tol in (1e-2, 1e-3) if quick else (1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-8):
         ts_, errs = [], []
@@ -309,6 +319,7 @@ def case_accuracy(quick, repeats, png):
 
         fig, ax = plt.subplots(figsize=(6, 4))
         for prefix, mk in (
+            ("se3jax split", "D-"),
             ("se3jax hermite", "o-"),
             ("se3jax fd", "s-"),
             ("solve_bvp", "^-"),
@@ -476,7 +487,7 @@ def main(argv=None):
             "Random spatial keyframe sets (end twists, fixed seeds), Park–Brockett, "
             f"certify=False, {EVALS} pose evaluations per problem included. Max pose "
             "error (rotation angle + position distance over the 100 samples) against the "
-            f"tight reference (hermite m = {REF_M}, itself ~2e-7 from the solve_bvp optimum) for the first "
+            f"tight reference (split m = {REF_M}) for the first "
             f"{ERR_MEMBERS} members; for `expmap_spline` it is the distance of the "
             "spline from the optimum, not an error of its own.",
             "",
@@ -564,12 +575,14 @@ def main(argv=None):
         lines = [
             "The same 64 random spatial problems (n = 4, end twists), Park–Brockett. "
             "se3jax: one `jit(vmap(min_accel))` call over the 64, Gauss–Newton, time "
-            "per problem = batch time / 64. solve_bvp: the paper's approach, a "
+            "per problem = batch time / 64; split: the default (exact clamped-spline "
+            "position, SO(3) Hermite rotation), hermite and fd: the coupled SE(3) "
+            "problem (`decouple=False`). solve_bvp: the paper's approach, a "
             "collocation BVP on the rotational Euler–Lagrange equation for all segments "
             "at once (with the exact translational optimum, a cubic spline, added for "
             "free), one problem at a time, median over 16 problems (a failed solve, mesh "
             "exhausted, counts its time and no error). Error: max pose error against the "
-            f"tight reference (hermite m = {REF_M}), worst problem. Plot: "
+            f"tight reference (split m = {REF_M}), worst problem. Plot: "
             f"`{args.png}`.",
             "",
             "| method | time per problem (ms) | max pose error | compile (s) |",
@@ -578,8 +591,9 @@ def main(argv=None):
         for name, t, e, c_ in pts:
             lines.append(f"| {name} | {1e3 * t:.3f} | {e:.1e} | {c_:.1f} |")
         lines.append("")
-        for target in (1e-3, 1e-4, 1e-5):
+        for target in (1e-3, 1e-4, 1e-5, 1e-6):
             a = min(
+                time_to(pts, "se3jax split", target),
                 time_to(pts, "se3jax hermite", target),
                 time_to(pts, "se3jax fd", target),
             )

@@ -113,6 +113,13 @@ def _build_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
         help="min-accel: Hermite steps per keyframe interval (default 4)",
     )
     ip.add_argument(
+        "--coupled",
+        action="store_true",
+        help="min-accel: solve a product metric (park-brockett, or a FILE W = "
+        "blockdiag(J, βI)) as one coupled SE(3) problem instead of split into "
+        "the exact clamped-spline position and the SO(3) rotation",
+    )
+    ip.add_argument(
         "--chart",
         choices=CHARTS,
         help="expmap: the paper's global chart (default) or local charts "
@@ -247,6 +254,8 @@ def _check_usage(args: argparse.Namespace, ip: argparse.ArgumentParser) -> None:
             ip.error("--samples-per-segment applies to --method min-accel only")
         if args.samples_per_segment < 1:
             ip.error("--samples-per-segment must be at least 1")
+    if args.coupled and args.method != "min-accel":
+        ip.error("--coupled applies to --method min-accel only")
     if args.chart is not None and args.method != "expmap":
         ip.error("--chart applies to --method expmap only")
     if args.num_times is not None and args.num_times < 2:
@@ -264,7 +273,16 @@ def _metric(choice: str | None):
         return sj.ParkBrockett(1.0, 1.0)
     if choice == "klein":
         return sj.Klein()
-    return sj.LeftInvariant(read_metric_matrix(choice))
+    W = read_metric_matrix(choice)
+    # A file W = blockdiag(J, βI) exactly is a product metric: solved split.
+    beta = W[3, 3]
+    if (
+        not np.any(W[:3, 3:])
+        and not np.any(W[3:, :3])
+        and np.array_equal(W[3:, 3:], beta * np.eye(3))
+    ):
+        return sj.LeftInvariant.product(W[:3, :3], beta)
+    return sj.LeftInvariant(W)
 
 
 def _sample_times(
@@ -311,6 +329,7 @@ def _interpolate(args: argparse.Namespace, ip: argparse.ArgumentParser) -> int:
                 metric=metric,
                 chart=args.chart or "global",
                 samples_per_segment=args.samples_per_segment,
+                decouple=False if args.coupled else None,
                 batch_size=args.batch_size,
                 progress=progress,
             )

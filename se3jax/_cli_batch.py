@@ -37,7 +37,9 @@ class InterpolationError(RuntimeError):
 
 
 @functools.cache
-def _solvers(method: str, chart: str, m: int | None) -> tuple[Callable, Callable]:
+def _solvers(
+    method: str, chart: str, m: int | None, decouple: bool | None = None
+) -> tuple[Callable, Callable]:
     """``(one, batched)``: the per-set function and its jit(vmap), cached per config."""
     import jax
 
@@ -49,7 +51,9 @@ def _solvers(method: str, chart: str, m: int | None) -> tuple[Callable, Callable
         elif method == "geodesic":
             traj = sj.geodesic_path(kf)
         else:
-            traj = sj.min_accel(kf, metric, samples_per_segment=m, certify=False)
+            traj = sj.min_accel(
+                kf, metric, samples_per_segment=m, certify=False, decouple=decouple
+            )
         out = {
             "poses": traj.pose(t),
             "twists": traj.twist(t),
@@ -165,6 +169,7 @@ def solve_sets(
     metric,
     chart: str = "global",
     samples_per_segment: int | None = None,
+    decouple: bool | None = None,
     batch_size: int = DEFAULT_BATCH_SIZE,
     progress: Progress | None = None,
 ) -> list[SetResult]:
@@ -182,6 +187,7 @@ def solve_sets(
         metric: the se3jax metric (min-accel's W, and the reported energy's).
         chart: exp-map chart.
         samples_per_segment: min-accel steps per keyframe interval (None: default).
+        decouple: min-accel's ``decouple`` (None: split wherever the metric allows).
         batch_size: most sets per vectorised call.
         progress: a progress display to advance, or None.
 
@@ -195,7 +201,7 @@ def solve_sets(
     import jax
     import jax.numpy as jnp
 
-    one, batched = _solvers(method, chart, samples_per_segment)
+    one, batched = _solvers(method, chart, samples_per_segment, decouple)
     groups: dict[tuple[int, bool, bool], list[int]] = {}
     for i, s in enumerate(sets):
         groups.setdefault(s.group, []).append(i)

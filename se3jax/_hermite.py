@@ -418,6 +418,11 @@ class HermiteScheme:
         return g, V
 
     @staticmethod
+    def has_mixed_terms(metric) -> bool:
+        """Whether ``energy_hessian(mixed=True)`` has this metric's mixed terms."""
+        return isinstance(metric, ParkBrockett | Klein)
+
+    @staticmethod
     def fixed_tangent(state, kf, dkf, key_idx):
         """The tangent of the fixed variables along ``dkf``, in node increments ``(N, 12)``.
 

@@ -42,7 +42,6 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
-from se3jax._metrics import Klein, ParkBrockett
 from se3jax._operator import BandedOperator
 from se3jax._solvers import Problem, _windows, assemble_vector, newton_linearize
 
@@ -60,7 +59,7 @@ class ElementTerms(NamedTuple):
 
 def structured(scheme, metric) -> bool:
     """Whether the scheme gives the rule's derivatives in closed form for this metric."""
-    return hasattr(scheme, "fixed_tangent") and isinstance(metric, ParkBrockett | Klein)
+    return hasattr(scheme, "fixed_tangent") and scheme.has_mixed_terms(metric)
 
 
 def element_terms(p: Problem, state) -> ElementTerms:
@@ -143,10 +142,10 @@ def implicit_solution(
             operator = BandedOperator.from_elements(terms.H, scheme.width, p.mask)
             zeta = scheme.windows_vector(fixed_tangent(state, kf, dkf))
             dh = jax.jvp(lambda k: problem(k, metric).h.h, (kf,), (dkf,))[1]
-            dtheta = [jnp.asarray(t) for t in jax.tree.leaves(dmetric)]
             g_loc = jnp.einsum("eij,ej->ei", terms.H, zeta) + terms.Gh * dh[:, None]
-            for k, t in enumerate(dtheta):
-                g_loc = g_loc + terms.Gw[:, :, k] * t
+            leaves = [jnp.asarray(t).reshape(-1) for t in jax.tree.leaves(dmetric)]
+            if leaves:  # the metric's parameters, flattened in leaf order
+                g_loc = g_loc + terms.Gw @ jnp.concatenate(leaves)
             g_dot = assemble_vector(p, g_loc, num_nodes)
         else:
             _, g_dot = jax.jvp(grad_z, (kf, metric), (dkf, dmetric))

@@ -14,7 +14,16 @@ from jaxtyping import Array, Float
 
 from se3jax import _taylor as tl
 
-__all__ = ["quat_from_matrix", "skew", "so3_exp", "so3_log", "unskew"]
+__all__ = [
+    "quat_exp",
+    "quat_from_matrix",
+    "quat_log",
+    "quat_mul",
+    "skew",
+    "so3_exp",
+    "so3_log",
+    "unskew",
+]
 
 
 def skew(w: Float[Array, "*b 3"]) -> Float[Array, "*b 3 3"]:
@@ -103,14 +112,23 @@ def so3_log(R: Float[Array, "*b 3 3"]) -> Float[Array, "*b 3"]:
     At exactly θ = π both ±ω are logarithms; the sign follows the quaternion
     with ``q_w ≥ 0`` (at ``q_w = 0`` the one Shepperd's branch returns).
     """
-    q = quat_from_matrix(R)
+    return quat_log(quat_from_matrix(R))
+
+
+def quat_log(q: Float[Array, "*b 4"]) -> Float[Array, "*b 3"]:
+    """Rotation vector of a unit quaternion ``(w, x, y, z)``, ``|ω| ≤ π``.
+
+    ``q`` and ``−q`` are the same rotation: the one with ``w ≥ 0`` is used.
+    Grad-safe at the identity (a series branch) and up to π.
+    """
+    q = jnp.where(q[..., :1] < 0, -q, q)
     qw, qv = q[..., 0], q[..., 1:]
     n2 = sq_norm(qv)
     # ω = (2 atan2(n, w) / n) q_v; near n = 0 use atan(x)/x = Σ (−x²)^k/(2k+1)
     # with x = n / w (w ≈ 1 there).
     # atan2(n, w)/n itself has no cancellation; only its derivatives lose
     # eps/n², hence a smaller switch-over than the other coefficients.
-    thr = 0.03 if jnp.finfo(R.dtype).bits >= 64 else 0.3
+    thr = 0.03 if jnp.finfo(q.dtype).bits >= 64 else 0.3
     small = n2 < thr * thr
     n_safe = jnp.sqrt(jnp.where(small, jnp.ones_like(n2), n2))
     w_safe = jnp.where(small, qw, jnp.ones_like(qw))
@@ -121,3 +139,19 @@ def so3_log(R: Float[Array, "*b 3 3"]) -> Float[Array, "*b 3"]:
     )
     f = jnp.where(small, series, direct)
     return f[..., None] * qv
+
+
+def quat_exp(w: Float[Array, "*b 3"]) -> Float[Array, "*b 4"]:
+    """Unit quaternion ``(cos(θ/2), sin(θ/2) ω/θ)`` of a rotation vector (grad-safe)."""
+    s = 0.25 * sq_norm(w)  # (θ/2)²
+    F = tl.coefficients(s)  # sin x / x = F_1(x²), 1 − cos x = x² F_2(x²)
+    return jnp.concatenate([(1 - s * F[..., 1])[..., None], 0.5 * F[..., :1] * w], -1)
+
+
+def quat_mul(a: Float[Array, "*b 4"], b: Float[Array, "*b 4"]) -> Float[Array, "*b 4"]:
+    """Hamilton product: the quaternion of ``R(a) R(b)``."""
+    aw, av = a[..., :1], a[..., 1:]
+    bw, bv = b[..., :1], b[..., 1:]
+    w = aw * bw - jnp.sum(av * bv, -1, keepdims=True)
+    v = aw * bv + bw * av + jnp.cross(av, bv)
+    return jnp.concatenate([w, v], -1)

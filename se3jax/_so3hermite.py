@@ -32,7 +32,7 @@ from se3jax._hermite import (
 )
 from se3jax._phi import cross, rotate, so3_exp_apply
 from se3jax._ragged import num_valid
-from se3jax._so3 import skew, so3_exp, so3_log
+from se3jax._so3 import quat_exp, quat_log, quat_mul, skew, so3_exp, so3_log, unskew
 
 __all__ = ["RotationMetric", "SO3HermiteScheme", "jr_apply", "jr_inv_apply"]
 
@@ -199,6 +199,99 @@ class SO3HermiteScheme:
             J, r = d.on * J, d.on * r
         return J, r
 
+    def _ymap(self, local):
+        """The exact element map x → y = (Δ', ω₀', m₁') (12 → 9), and y at x = 0.
+
+        ``Δ' = log(exp(−δ₀) exp(Δ) exp(δ₁))`` in quaternions (no matrix
+        logarithm to differentiate), ``ω₀' = ω₀ + dω₀``,
+        ``m₁' = J_r(Δ')⁻¹(ω₁ + dω₁)``.
+        """
+        w = local[1]
+        delta, y = self._y(local)
+        qd = quat_exp(delta)
+
+        def Y(x):
+            d = quat_log(quat_mul(quat_mul(quat_exp(-x[:3]), qd), quat_exp(x[6:9])))
+            return jnp.concatenate([d, w[0] + x[3:6], jr_inv_apply(d, w[1] + x[9:])])
+
+        return Y, y
+
+    def _energy_y(self, y, h, J, isotropic):
+        A, _ = self._accel(y, h, RotationMetric(J, isotropic=isotropic))
+        wq = h * jnp.asarray(self.w, h.dtype)
+        return jnp.sum(wq * jnp.einsum("qi,ij,qj->q", A, J.astype(A.dtype), A))
+
+    def energy_hessian(self, local, d: HermiteData, metric, mixed: bool = False):
+        """Energy, gradient and exact Hessian in the node increments at x = 0.
+
+        Chain rule through the exact element map Y (:meth:`_ymap`):
+        ``∇²e = Mᵀ ∇²F M + ∇²(∇F · Y)``, ``M = ∂Y/∂x``, F the element
+        energy as a function of y (9 variables), so that no logarithm of a
+        matrix is differentiated and every second derivative is of a
+        function of at most 12 variables. Equal to ``jax.hessian`` of
+        :meth:`element_energy` after :meth:`retract_local` (tested).
+
+        Args:
+            local: ``((2, 3, 3), (2, 3))`` rotations and angular velocities.
+            d: the element's data.
+            metric: a :class:`RotationMetric`.
+            mixed: also the gradient's derivatives in the step length and in
+                J (static).
+
+        Returns:
+            ``(e, g, H)``: ``()``, ``(12,)``, ``(12, 12)``, variables
+            ``(δ_k, dω_k, δ_{k+1}, dω_{k+1})``; with ``mixed`` also
+            ``(∂g/∂h, ∂g/∂J)``, ``(12,)`` and ``(12, 9)`` (J row-major).
+        """
+        Y, y = self._ymap(local)
+        h, J, iso = d.h, metric.J.astype(d.h.dtype), metric.isotropic
+        x0 = jnp.zeros(12, h.dtype)
+        M = jax.jacfwd(Y)(x0)  # (9, 12)
+
+        def F(t):
+            return self._energy_y(t, h, J, iso)
+
+        e, gy = jax.value_and_grad(F)(y)
+        Hy = jax.hessian(F)(y)
+        Hx = M.T @ Hy @ M + jax.hessian(lambda x: gy @ Y(x))(x0)
+        gx = M.T @ gy
+        on = 1 if d.on is None else d.on
+        if not mixed:
+            return on * e, on * gx, on * Hx
+
+        def grad_y(hh, JJ):
+            return jax.grad(self._energy_y)(y, hh, JJ, iso)
+
+        Gh = M.T @ jax.jvp(lambda hh: grad_y(hh, J), (h,), (jnp.ones_like(h),))[1]
+        Gw = jnp.einsum(
+            "ji,jp->ip", M, jax.jacfwd(lambda JJ: grad_y(h, JJ))(J).reshape(9, 9)
+        )
+        return on * e, on * gx, on * Hx, on * Gh, on * Gw
+
+    @staticmethod
+    def has_mixed_terms(metric) -> bool:
+        """:meth:`energy_hessian` gives the mixed terms for every rotation metric."""
+        return True
+
+    @staticmethod
+    def fixed_tangent(state, kf, dkf, key_idx):
+        """Tangent of the fixed variables along ``dkf`` in node increments ``(N, 6)``.
+
+        A keyframe rotation moving by ``dR`` moves its node by
+        ``δ = vee(skew(Rᵀ dR))``; a prescribed end angular velocity by its
+        tangent. Zero on the free variables.
+        """
+        del state
+        R, dR = kf.poses[:, :3, :3], dkf.poses[:, :3, :3]
+        w = unskew(jnp.swapaxes(R, -1, -2) @ dR)
+        z = jnp.zeros((int(key_idx[-1]) + 1, 6), R.dtype)
+        z = z.at[key_idx, :3].add(w)
+        if kf.twist_start is not None:
+            z = z.at[0, 3:].add(dkf.twist_start[:3])
+        if kf.twist_end is not None:
+            z = z.at[_last_node(kf, key_idx), 3:].add(dkf.twist_end[:3])
+        return z
+
     # -- problem set-up --------------------------------------------------------
     @staticmethod
     def initial_state(kf, m: int, key_idx):
@@ -216,6 +309,9 @@ class SO3HermiteScheme:
         hp, hn = h[:-1, None], h[1:, None]
         mid = (hn * c[:-1] + hp * c[1:]) / (hp + hn)
         wk = jnp.concatenate([c[:1], mid, c[-1:]])
+        if kf.valid is not None:  # a ragged member ends at its last valid keyframe
+            last = num_valid(kf) - 1
+            wk = jnp.where((jnp.arange(kf.n) == last)[:, None], c[last - 1], wk)
         s = h[:, None] * (jnp.arange(m, dtype=h.dtype) / m)  # (n-1, m)
         y = jnp.concatenate([delta, wk[:-1], jr_inv_apply(delta, wk[1:])], -1)
         sub = SO3HermiteScheme._cubic_at(y, h, s)

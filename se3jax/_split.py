@@ -30,7 +30,8 @@ import numpy as np
 from se3jax._chunks import in_chunks
 from se3jax._compile import compiler_options
 from se3jax._expmap import _hermite_acc, hermite_coeffs
-from se3jax._implicit import implicit_solution
+from se3jax._implicit import element_terms, implicit_solution
+from se3jax._operator import BandedOperator
 from se3jax._ragged import num_valid
 from se3jax._so3hermite import RotationMetric, SO3HermiteScheme
 from se3jax._solvers import (
@@ -40,7 +41,6 @@ from se3jax._solvers import (
     energy,
     hessian_inertia,
     iterative_solve,
-    newton_linearize,
 )
 from se3jax._trajectory import Trajectory
 
@@ -195,18 +195,21 @@ def _solve_split_impl(
             )
             info["warm_start_energy"] = energy(p, state0)
             info["energy"] = energy(p, state)
+        hessian = None  # the exact Hessian at `state`, if formed (see _minaccel)
         if certify and operator is None:
-            operator = newton_linearize(p, state, nn).operator
+            hessian = element_terms(problem(kf, rmetric), state)
+            operator = BandedOperator.from_elements(hessian.H, scheme.width, p.mask)
         if operator is not None:
             n_pos, n_neg, n_zero = hessian_inertia(p, operator)
             info["inertia"] = jnp.stack([n_pos, n_neg, n_zero])
             info["is_minimum"] = (n_neg == 0) & (n_zero == 0)
-        return state, info, operator
+        return state, info, hessian
 
     if batch_chunk is not None:
         run = in_chunks(run, batch_chunk)
     anchor = lambda state, kf: scheme.anchor(state, kf, key_idx)  # noqa: E731
-    solve = implicit_solution(run, problem, anchor, scheme, nn)
+    tangent = lambda s, kf, dkf: scheme.fixed_tangent(s, kf, dkf, key_idx)  # noqa: E731
+    solve = implicit_solution(run, problem, anchor, scheme, nn, tangent)
     (R, w), info = solve(kf, rmetric, controls)
     info = dict(info)
     rot_energy = _solution_energy(problem, kf, rmetric, (R, w), info["energy"])

@@ -57,7 +57,14 @@ def planar_error(traj):
 
 
 @functools.cache
-def paper_solve(scheme, m, dtype=np.float64, metric="pb", solver=None, certify=False):
+def paper_solve(
+    scheme, m, dtype=np.float64, metric="pb", solver=None, certify=False, decouple=False
+):
+    """The paper's example solved; by default as a coupled SE(3) problem.
+
+    (Under Park–Brockett the split solve, ``decouple=True``, is exact on this
+    example; the coupled one shows the SE(3) elements' discretisation.)
+    """
     met = {"pb": sj.ParkBrockett(), "klein": sj.Klein()}[metric]
     return sj.min_accel(
         paper_keyframes(dtype),
@@ -66,4 +73,5 @@ def paper_solve(scheme, m, dtype=np.float64, metric="pb", solver=None, certify=F
         samples_per_segment=m,
         solver=solver,
         certify=certify,
+        decouple=decouple if metric == "pb" and scheme == "hermite" else False,
     )

@@ -244,13 +244,21 @@ def test_metric_file_energy(tmp_path):
 
 
 @pytest.mark.slow
-def test_min_accel_matches_library(tmp_path):
+@pytest.mark.parametrize("coupled", [False, True])
+def test_min_accel_matches_library(tmp_path, coupled):
     sets = _sets()[:1]
     src = _write_json(tmp_path / "in.json", sets)
     out = tmp_path / "out.npz"
     args = ["interpolate", str(src), "-o", str(out), "--method", "min-accel"]
+    args += ["--coupled"] if coupled else []
     assert main([*args, "--samples-per-segment", "4", "-q"]) == 0
-    traj = sj.min_accel(_keyframes(sets[0]), sj.ParkBrockett(), samples_per_segment=4)
+    traj = sj.min_accel(
+        _keyframes(sets[0]),
+        sj.ParkBrockett(),
+        samples_per_segment=4,
+        decouple=not coupled,
+    )
+    assert traj.method == ("min_accel-hermite" if coupled else "min_accel-split")
     with np.load(out) as z:
         t = z["set0/times"]
         np.testing.assert_allclose(z["set0/poses"], traj.pose(t), atol=1e-7)
@@ -406,6 +414,7 @@ def test_bad_metric_file(tmp_path, capsys):
         (["--method", "spline"], "invalid choice"),
         (["--metric", "klein"], "--metric klein needs --method min-accel"),
         (["--samples-per-segment", "4"], "--method min-accel only"),
+        (["--coupled"], "--coupled applies to --method min-accel only"),
         (["-o", "out.txt"], "must end in .npz or .csv"),
     ],
 )

@@ -315,12 +315,16 @@ def test_gauss_newton_drops_useless_secant_pairs(monkeypatch, scale):
     jax.clear_caches()  # min_accel's traces are cached: retrace with the patch
     try:
         monkeypatch.setattr(_solvers, "_secant_direction", poisoned_and_counted)
-        tr = solve(kf, samples_per_segment=3)
+        # The coupled SE(3) problem: its Gauss–Newton curvature is the one the
+        # secant pairs correct.
+        tr = solve(kf, samples_per_segment=3, decouple=False)
         info = jax.tree.map(np.asarray, tr.info)
     finally:
         monkeypatch.undo()
         jax.clear_caches()
-    ref = jax.tree.map(np.asarray, solve(kf, samples_per_segment=3).info)
+    ref = jax.tree.map(
+        np.asarray, solve(kf, samples_per_segment=3, decouple=False).info
+    )
     assert info["converged"] and not info["stalled"]
     assert int(info["iterations"]) <= 15
     assert any(fired)  # steps with pairs in memory really were computed

@@ -1,0 +1,156 @@
+"""Product metrics solved split: exact clamped-spline position, SO(3) rotation.
+
+References computed another way: scipy's CubicSpline for the position, the
+coupled SE(3) solve (``decouple=False``) for the rotation, forward mode
+through the element residual for the SO(3) Jacobian.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import random_keyframes
+from paper import paper_solve, planar_error
+from scipy.interpolate import CubicSpline
+
+import se3jax as sj
+from se3jax._hermite import HermiteData
+from se3jax._so3hermite import RotationMetric, SO3HermiteScheme
+
+N = 5
+
+
+@pytest.fixture(scope="module")
+def kf():
+    return random_keyframes(0, n=N)
+
+
+@pytest.fixture(scope="module")
+def split(kf):
+    return sj.min_accel(kf)
+
+
+def _dense(kf, k=40):
+    return jnp.linspace(kf.times[0], kf.times[-1], k)
+
+
+@pytest.mark.parametrize("ends", ["clamped", "natural", "mixed"])
+def test_position_is_the_clamped_spline(kf, split, ends):
+    if ends == "clamped":
+        tr, k = split, kf
+    else:
+        k = sj.Keyframes(
+            kf.poses, kf.times, kf.twist_start if ends == "mixed" else None, None
+        )
+        tr = sj.min_accel(k)
+    t = np.asarray(_dense(k))
+    p = np.asarray(k.poses[:, :3, 3])
+    R = np.asarray(k.poses[:, :3, :3])
+    bc0 = (2, np.zeros(3)) if k.twist_start is None else (1, R[0] @ k.twist_start[3:])
+    bc1 = (2, np.zeros(3)) if k.twist_end is None else (1, R[-1] @ k.twist_end[3:])
+    ref = CubicSpline(np.asarray(k.times), p, bc_type=(bc0, bc1))
+    assert tr.method == "min_accel-split"
+    assert bool(tr.info["converged"])
+    np.testing.assert_allclose(tr.pose(t)[:, :3, 3], ref(t), rtol=0, atol=1e-12)
+    # The body velocity is Rᵀṗ, its rate Rᵀp̈ − ω × v.
+    V, Vd = tr.twist_and_rate(t)
+    Rt = np.asarray(tr.pose(t)[:, :3, :3])
+    v = np.einsum("kji,kj->ki", Rt, ref(t, 1))
+    np.testing.assert_allclose(V[:, 3:], v, atol=1e-11)
+    vd = np.einsum("kji,kj->ki", Rt, ref(t, 2)) - np.cross(V[:, :3], v)
+    np.testing.assert_allclose(Vd[:, 3:], vd, atol=1e-9)
+
+
+def test_rotation_agrees_with_the_coupled_solve(kf, split):
+    # The coupled SE(3) solve carries a discretisation error in the position
+    # too; at m = 4 both errors are ~1e-4 on this set (fourth order).
+    full = sj.min_accel(kf, decouple=False)
+    assert full.method == "min_accel-hermite"
+    t = _dense(kf)
+    a, b = split.pose(t), full.pose(t)
+    assert float(jnp.max(jnp.abs(a[:, :3, :3] - b[:, :3, :3]))) < 2e-3
+    assert float(jnp.max(jnp.abs(a[:, :3, 3] - b[:, :3, 3]))) < 2e-3
+    # The exact position lowers the energy below the coupled discretisation's.
+    assert float(split.info["energy"]) <= float(full.info["energy"]) * (1 + 1e-9)
+    e_traj = split.energy(sj.ParkBrockett())
+    np.testing.assert_allclose(split.info["energy"], e_traj, rtol=1e-6)
+
+
+def test_product_metric_rotation_converges(kf):
+    # LeftInvariant.product(J, β): an anisotropic J, the rotation a
+    # Riemannian cubic under J. Against the coupled solve of the same W,
+    # the difference shrinks at fourth order with the mesh.
+    J = jnp.diag(jnp.array([1.0, 2.0, 3.0]))
+    W = sj.LeftInvariant.product(J, 2.0)
+    np.testing.assert_allclose(W.matrix()[3:, 3:], 2.0 * np.eye(3))
+    t = _dense(kf)
+    errs = []
+    for m in (4, 8):
+        a = sj.min_accel(kf, W, samples_per_segment=m)
+        b = sj.min_accel(kf, sj.LeftInvariant(W.matrix()), samples_per_segment=m)
+        assert bool(a.info["converged"]) and bool(b.info["converged"])
+        errs.append(float(jnp.max(jnp.abs(a.pose(t) - b.pose(t)))))
+    assert errs[1] < errs[0] / 8, errs
+
+
+def test_decouple_refused_without_a_product_metric(kf):
+    with pytest.raises(ValueError, match="decouple=True needs a product metric"):
+        sj.min_accel(kf, sj.Klein(), decouple=True)
+    with pytest.raises(ValueError, match="decouple=True"):
+        sj.min_accel(kf, scheme="fd", decouple=True)
+    with pytest.raises(ValueError, match="J must have shape"):
+        sj.LeftInvariant.product(jnp.eye(4))
+
+
+@pytest.mark.parametrize("isotropic", [True, False])
+@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+def test_so3_residual_jacobian_is_forward_mode(isotropic, dtype):
+    key = jax.random.split(jax.random.PRNGKey(4), 4)
+    w = 0.7 * jax.random.normal(key[0], (2, 3), dtype)
+    R = sj.lie.so3_exp(w)
+    om = jax.random.normal(key[1], (2, 3), dtype)
+    J = (
+        jnp.eye(3, dtype=dtype)
+        if isotropic
+        else jnp.diag(jnp.array([1.0, 2, 3], dtype))
+    )
+    metric = RotationMetric(J, isotropic=isotropic)
+    U = jnp.linalg.cholesky(J)
+    d = HermiteData(jnp.asarray(0.3, dtype))
+    sc = SO3HermiteScheme()
+    Js, r = sc.residual_jacobian((R, om), d, metric, U)
+
+    def res(x):
+        return sc.element_residual(
+            sc.retract_local((R, om), x.reshape(2, 6)), d, metric, U
+        )
+
+    Jf = jax.jacfwd(res)(jnp.zeros(12, dtype))
+    tol = 1e-10 if dtype == jnp.float64 else 2e-3
+    np.testing.assert_allclose(r, res(jnp.zeros(12, dtype)), atol=tol)
+    np.testing.assert_allclose(Js, Jf, atol=tol * float(jnp.max(jnp.abs(Jf))))
+    # |r|² is the element energy.
+    np.testing.assert_allclose(
+        jnp.sum(r * r), sc.element_energy((R, om), d, metric), rtol=tol
+    )
+
+
+def test_split_energy_in_beta(kf, split):
+    # The curve does not depend on (α, β); the energy is α E_rot + β E_pos.
+    tr2 = sj.min_accel(kf, sj.ParkBrockett(1.0, 3.0))
+    t = _dense(kf)
+    np.testing.assert_allclose(tr2.pose(t), split.pose(t), atol=1e-9)
+    e_pos = (tr2.info["energy"] - split.info["energy"]) / 2.0
+    _, e_ref = sj._split.position_spline(kf)
+    np.testing.assert_allclose(e_pos, e_ref, rtol=1e-10)
+
+
+@pytest.mark.parametrize("m", [2, 4])
+def test_paper_example_is_exact(m):
+    # Rotation about a fixed axis: the Riemannian cubic is the angle's clamped
+    # cubic, which the Hermite element holds exactly; the position is exact.
+    tr = paper_solve("hermite", m, decouple=True)
+    assert tr.method == "min_accel-split" and bool(tr.info["converged"])
+    assert planar_error(tr) < 1e-12
