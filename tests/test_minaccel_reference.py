@@ -26,6 +26,13 @@ pytestmark = pytest.mark.slow
 SEED = 11  # relative rotations 1.05, 1.10, 0.88 rad; intervals 0.60, 0.40, 0.77
 HERMITE_M = (2, 4, 8, 16)
 FD_M = (8, 16, 32)
+# (name, scheme, decouple, m): the default split solve (exact position, SO(3)
+# Hermite rotation), the coupled SE(3) Hermite and finite-difference solves.
+FAMILIES = (
+    ("split", "hermite", None, HERMITE_M),
+    ("hermite", "hermite", False, HERMITE_M),
+    ("fd", "fd", False, FD_M),
+)
 
 
 def pose_error(Ta, Tb):
@@ -55,14 +62,15 @@ def ref(kf):
 @pytest.fixture(scope="module")
 def solves(kf):
     out = {}
-    for scheme, ms in (("hermite", HERMITE_M), ("fd", FD_M)):
+    for name, scheme, decouple, ms in FAMILIES:
         for m in ms:
-            out[scheme, m] = sj.min_accel(
+            out[name, m] = sj.min_accel(
                 kf,
                 sj.ParkBrockett(),
                 scheme=scheme,
                 samples_per_segment=m,
                 certify=False,
+                decouple=decouple,
             )
     return out
 
@@ -80,7 +88,7 @@ def errors(solves, ref, times):
     print(
         f"{'scheme':>8} {'m':>4} {'error':>10} {'order':>6} {'iters':>5} {'energy':>16}"
     )
-    for scheme, ms in (("hermite", HERMITE_M), ("fd", FD_M)):
+    for scheme, _, _, ms in FAMILIES:
         for j, m in enumerate(ms):
             tr = solves[scheme, m]
             order = (
@@ -176,6 +184,19 @@ def test_hermite_fourth_order(errors):
     assert errors["hermite", 16] < 1e-4, msg
 
 
+def test_split_fourth_order_and_exact_position(solves, errors, ref, times):
+    # The split solve's error is the rotation's alone (the position is the
+    # clamped spline, exact), fourth order, below the coupled solve's.
+    orders = _orders(errors, "split", HERMITE_M)
+    msg = f"split errors {[errors['split', m] for m in HERMITE_M]}, orders {orders}"
+    assert min(orders[1:]) >= 3.5, msg
+    for m in HERMITE_M:
+        assert errors["split", m] <= errors["hermite", m], (m, msg)
+        p = np.asarray(solves["split", m].pose(times))[:, :3, 3]
+        np.testing.assert_allclose(p, ref.translation(times), atol=1e-10)
+    assert errors["split", 16] < 2e-5, msg
+
+
 def test_hermite_error_is_the_interpolation_error_of_its_space(kf, ref, errors, times):
     """The Hermite curve through the reference's own node poses and twists is
     about as far from the reference as the solution: the solve is as accurate
@@ -220,13 +241,12 @@ def test_reference_energy_is_the_minimum(solves, ref):
     # Every hermite trajectory is admissible (C¹, through the keyframes, end twists
     # imposed), so its continuous energy is ≥ the optimum; the gap closes with m.
     e_ref = ref.energy()
-    gaps = [
-        float(solves["hermite", m].energy(sj.ParkBrockett())) - e_ref for m in HERMITE_M
-    ]
-    orders = [np.log2(a / b) for a, b in itertools.pairwise(gaps)]
-    print(
-        f"energy gaps E_hermite - E_ref: {gaps}, orders {np.round(orders, 2).tolist()}"
-    )
-    assert min(gaps) > 0.0, (e_ref, gaps)
-    assert min(orders) >= 2.5, (e_ref, gaps, orders)
-    assert gaps[-1] < 1e-4 * e_ref, (e_ref, gaps)
+    for name in ("hermite", "split"):
+        gaps = [
+            float(solves[name, m].energy(sj.ParkBrockett())) - e_ref for m in HERMITE_M
+        ]
+        orders = [np.log2(a / b) for a, b in itertools.pairwise(gaps)]
+        print(f"energy gaps E_{name} - E_ref: {gaps}, orders {np.round(orders, 2)}")
+        assert min(gaps) > 0.0, (name, e_ref, gaps)
+        assert min(orders) >= 2.5, (name, e_ref, gaps, orders)
+        assert gaps[-1] < 1e-4 * e_ref, (name, e_ref, gaps)

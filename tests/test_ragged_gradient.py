@@ -39,5 +39,7 @@ def test_gradient_through_a_padded_chunked_batch():
     np.testing.assert_allclose(gpp[:, :3], gp, rtol=1e-7, atol=1e-9)
     np.testing.assert_allclose(gtp[:, :3], gt, rtol=1e-7, atol=1e-9)
     np.testing.assert_array_equal(gpp[:, 3:], 0)
-    np.testing.assert_allclose(gmp.alpha, gm.alpha, rtol=1e-7)
-    np.testing.assert_allclose(gmp.beta, gm.beta, rtol=1e-7)
+    # Under Park–Brockett the curve does not depend on α, β: both gradients
+    # are rounding (~1e-9 against pose gradients of order 1).
+    np.testing.assert_allclose(gmp.alpha, gm.alpha, rtol=1e-7, atol=1e-8)
+    np.testing.assert_allclose(gmp.beta, gm.beta, rtol=1e-7, atol=1e-8)

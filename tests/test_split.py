@@ -7,6 +7,8 @@ through the element residual for the SO(3) Jacobian.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -64,16 +66,18 @@ def test_position_is_the_clamped_spline(kf, split, ends):
 
 
 def test_rotation_agrees_with_the_coupled_solve(kf, split):
-    # The coupled SE(3) solve carries a discretisation error in the position
-    # too; at m = 4 both errors are ~1e-4 on this set (fourth order).
-    full = sj.min_accel(kf, decouple=False)
-    assert full.method == "min_accel-hermite"
+    # Both discretise the same optimum (the coupled solve in the position too):
+    # their difference is discretisation error, shrinking at fourth order.
     t = _dense(kf)
-    a, b = split.pose(t), full.pose(t)
-    assert float(jnp.max(jnp.abs(a[:, :3, :3] - b[:, :3, :3]))) < 2e-3
-    assert float(jnp.max(jnp.abs(a[:, :3, 3] - b[:, :3, 3]))) < 2e-3
-    # The exact position lowers the energy below the coupled discretisation's.
-    assert float(split.info["energy"]) <= float(full.info["energy"]) * (1 + 1e-9)
+    diffs = []
+    for m in (4, 8):
+        full = sj.min_accel(kf, decouple=False, samples_per_segment=m)
+        assert full.method == "min_accel-hermite" and bool(full.info["converged"])
+        a = split if m == 4 else sj.min_accel(kf, samples_per_segment=m)
+        diffs.append(float(jnp.max(jnp.abs(a.pose(t) - full.pose(t)))))
+        # The exact position lowers the energy below the coupled discretisation's.
+        assert float(a.info["energy"]) <= float(full.info["energy"]) * (1 + 1e-9)
+    assert diffs[1] < diffs[0] / 8 and diffs[1] < 5e-4, diffs
     e_traj = split.energy(sj.ParkBrockett())
     np.testing.assert_allclose(split.info["energy"], e_traj, rtol=1e-6)
 
@@ -105,36 +109,57 @@ def test_decouple_refused_without_a_product_metric(kf):
 
 
 @pytest.mark.parametrize("isotropic", [True, False])
-@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
-def test_so3_residual_jacobian_is_forward_mode(isotropic, dtype):
+def test_so3_element_derivatives_are_autodiff(isotropic):
+    # The structured Jacobian and exact Hessian (with its mixed terms) against
+    # forward mode / jax.hessian through the element after the retraction, on
+    # a generic element and on one with (nearly) equal rotations (Δ ≈ 0).
+    dtype = jnp.float64
     key = jax.random.split(jax.random.PRNGKey(4), 4)
-    w = 0.7 * jax.random.normal(key[0], (2, 3), dtype)
-    R = sj.lie.so3_exp(w)
-    om = jax.random.normal(key[1], (2, 3), dtype)
-    J = (
+    angle = jnp.array([0.7, 1e-9], dtype)[:, None, None]
+    R = sj.lie.so3_exp(angle * jax.random.normal(key[0], (2, 3), dtype))
+    om = jnp.broadcast_to(jax.random.normal(key[1], (2, 3), dtype), (2, 2, 3))
+    J0 = (
         jnp.eye(3, dtype=dtype)
         if isotropic
         else jnp.diag(jnp.array([1.0, 2, 3], dtype))
     )
-    metric = RotationMetric(J, isotropic=isotropic)
-    U = jnp.linalg.cholesky(J)
-    d = HermiteData(jnp.asarray(0.3, dtype))
+    h0 = jnp.asarray(0.3, dtype)
     sc = SO3HermiteScheme()
-    Js, r = sc.residual_jacobian((R, om), d, metric, U)
 
-    def res(x):
-        return sc.element_residual(
-            sc.retract_local((R, om), x.reshape(2, 6)), d, metric, U
-        )
+    @jax.jit
+    @functools.partial(jax.vmap, in_axes=(0, 0, None, None))
+    def both(R, om, J, h):
+        metric = RotationMetric(J, isotropic=isotropic)
+        U = jnp.linalg.cholesky(J)
+        d = HermiteData(h)
 
-    Jf = jax.jacfwd(res)(jnp.zeros(12, dtype))
-    tol = 1e-10 if dtype == jnp.float64 else 2e-3
-    np.testing.assert_allclose(r, res(jnp.zeros(12, dtype)), atol=tol)
-    np.testing.assert_allclose(Js, Jf, atol=tol * float(jnp.max(jnp.abs(Jf))))
+        def at(x, h=h, J=J):
+            local = sc.retract_local((R, om), x.reshape(2, 6))
+            return local, HermiteData(h), RotationMetric(J, isotropic=isotropic)
+
+        def res(x):
+            return sc.element_residual(*at(x)[:2], metric, U)
+
+        def en(x, h=h, J=J):
+            return sc.element_energy(*at(x, h, J))
+
+        x0 = jnp.zeros(12, dtype)
+        grad_hJ = jax.grad(en)
+        mixed_h = jax.jvp(lambda t: grad_hJ(x0, t), (h,), (jnp.ones_like(h),))[1]
+        mixed_J = jax.jacfwd(lambda t: grad_hJ(x0, h, t))(J).reshape(12, 9)
+        ref = (res(x0), jax.jacfwd(res)(x0), en(x0), grad_hJ(x0), jax.hessian(en)(x0))
+        ours = sc.residual_jacobian((R, om), d, metric, U)[::-1]
+        e, g, H, Gh, Gw = sc.energy_hessian((R, om), d, metric, mixed=True)
+        return (*ours, e, g, H, Gh, Gw), (*ref, mixed_h, mixed_J)
+
+    ours, ref = both(R, om, J0, h0)
+    for name, a, b in zip(
+        ("r", "J", "e", "g", "H", "Gh", "Gw"), ours, ref, strict=True
+    ):
+        scale = max(1.0, float(jnp.max(jnp.abs(b))))
+        np.testing.assert_allclose(a, b, atol=1e-9 * scale, err_msg=name)
     # |r|² is the element energy.
-    np.testing.assert_allclose(
-        jnp.sum(r * r), sc.element_energy((R, om), d, metric), rtol=tol
-    )
+    np.testing.assert_allclose(jnp.sum(ours[0] ** 2, -1), ours[2], rtol=1e-9)
 
 
 def test_split_energy_in_beta(kf, split):
