@@ -64,6 +64,51 @@ def hermite_coeffs(p0, p1, m0, m1, h):
     return jnp.stack([p0, m0, c2, c3], axis=-2)
 
 
+def spline_slopes(h, d, start, end, nv):
+    """Slopes of the C² cubic spline with chord slopes ``d``: one tridiagonal solve.
+
+    Rows ``h_k s_{k-1} + 2(h_{k-1} + h_k) s_k + h_{k-1} s_{k+1} = 3(h_k d_{k-1} + h_{k-1} d_k)``;
+    at an end a given slope (clamped) or ``p̈ = 0`` (natural, ``None``).
+
+    Args:
+        h: ``(n-1,)`` interval lengths.
+        d: ``(n-1, k)`` chord slopes.
+        start, end: ``(k,)`` end slopes, or None for a natural end.
+        nv: number of valid knots (an int, or a traced int for a ragged
+            member): the end condition sits at knot nv−1, slopes past it are 0.
+
+    Returns:
+        ``(n, k)`` slopes.
+    """
+    n, dt = h.shape[0] + 1, h.dtype
+    i = jnp.arange(n)
+    hp = jnp.concatenate([h[:1], h])  # h_{k-1} (row 0: unused)
+    hn = jnp.concatenate([h, h[-1:]])  # h_k (last row: unused)
+    dp = jnp.concatenate([d[:1], d])
+    dn = jnp.concatenate([d, d[-1:]])
+    rows = [hn, 2 * (hp + hn), hp, 3 * (hn[:, None] * dp + hp[:, None] * dn)]
+    one, zero = jnp.ones((), dt), jnp.zeros((), dt)
+    last_chord = d[jnp.maximum(nv - 2, 0)]
+    for at, given, natural in (
+        (0, start, (zero, 2 * one, one, 3 * d[0])),
+        (nv - 1, end, (one, 2 * one, zero, 3 * last_chord)),
+    ):
+        row = natural if given is None else (zero, one, zero, given)
+        sel = i == at
+        rows = [
+            jnp.where(sel if r.ndim == 1 else sel[:, None], v, r)
+            for r, v in zip(rows, row, strict=True)
+        ]
+    pad = i > nv - 1
+    lower, diag, upper, rhs = (
+        jnp.where(pad if r.ndim == 1 else pad[:, None], v, r)
+        for r, v in zip(rows, (zero, one, zero, zero), strict=True)
+    )
+    return jax.lax.linalg.tridiagonal_solve(
+        lower.at[0].set(zero), diag, upper.at[-1].set(zero), rhs
+    )
+
+
 def _hermite_acc(p0, p1, m0, m1, h):
     """Second derivatives of the Hermite cubic at s = 0 and s = h."""
     h_ = h[..., None]

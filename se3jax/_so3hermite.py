@@ -23,6 +23,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from se3jax import _taylor as tl
+from se3jax._expmap import spline_slopes
 from se3jax._hermite import (
     QUAD_POINTS,
     HermiteData,
@@ -297,21 +298,21 @@ class SO3HermiteScheme:
     def initial_state(kf, m: int, key_idx):
         """The warm start: per keyframe interval the element cubic itself.
 
-        Keyframe angular velocities are the step-weighted mean of the two
-        neighbouring chords ``log(R_iᵀR_{i+1})/h_i`` (the prescribed one at
-        an end); the nodes inside an interval lie on the cubic Hermite
-        element through its two keyframes. Cheap, and O(h²) from the optimum.
+        Keyframe angular velocities are the slopes of the C² cubic spline
+        of the chords ``log(R_iᵀR_{i+1})`` (clamped to the prescribed end
+        velocities, natural at a free end); the nodes inside an interval lie
+        on the cubic Hermite element through its two keyframes. One
+        tridiagonal solve.
         """
         Rk = kf.poses[:, :3, :3]
         h = jnp.diff(kf.times)
         delta = so3_log(jnp.swapaxes(Rk[:-1], -1, -2) @ Rk[1:])
-        c = delta / h[:, None]
-        hp, hn = h[:-1, None], h[1:, None]
-        mid = (hn * c[:-1] + hp * c[1:]) / (hp + hn)
-        wk = jnp.concatenate([c[:1], mid, c[-1:]])
-        if kf.valid is not None:  # a ragged member ends at its last valid keyframe
-            last = num_valid(kf) - 1
-            wk = jnp.where((jnp.arange(kf.n) == last)[:, None], c[last - 1], wk)
+        nv = kf.n if kf.valid is None else num_valid(kf)
+        # log(R_iᵀR_{i+1}) has the same coordinates in the frames of both its
+        # keyframes, so the chord rates are consistent body rates at each.
+        w0 = None if kf.twist_start is None else kf.twist_start[:3]
+        w1 = None if kf.twist_end is None else kf.twist_end[:3]
+        wk = spline_slopes(h, delta / h[:, None], w0, w1, nv)
         s = h[:, None] * (jnp.arange(m, dtype=h.dtype) / m)  # (n-1, m)
         y = jnp.concatenate([delta, wk[:-1], jr_inv_apply(delta, wk[1:])], -1)
         sub = SO3HermiteScheme._cubic_at(y, h, s)

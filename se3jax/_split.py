@@ -29,7 +29,7 @@ import numpy as np
 
 from se3jax._chunks import in_chunks
 from se3jax._compile import compiler_options
-from se3jax._expmap import _hermite_acc, hermite_coeffs
+from se3jax._expmap import _hermite_acc, hermite_coeffs, spline_slopes
 from se3jax._implicit import element_terms, implicit_solution
 from se3jax._operator import BandedOperator
 from se3jax._ragged import num_valid
@@ -67,45 +67,15 @@ def position_spline(kf):
         ``s = t − t_k``, and the (unweighted) energy ``∫ |p̈|² dt``.
     """
     p = kf.poses[:, :3, 3]
-    n, dt = kf.n, kf.dtype
     h = jnp.diff(kf.times)
-    d = jnp.diff(p, axis=0) / h[:, None]
-    nv = n if kf.valid is None else num_valid(kf)
-    i = jnp.arange(n)
-    hp = jnp.concatenate([h[:1], h])  # h_{i-1} (row 0: unused)
-    hn = jnp.concatenate([h, h[-1:]])  # h_i (last row: unused)
-    dp = jnp.concatenate([d[:1], d])
-    dn = jnp.concatenate([d, d[-1:]])
-    lower, diag, upper = hn, 2 * (hp + hn), hp
-    rhs = 3 * (hn[:, None] * dp + hp[:, None] * dn)
-    one, zero = jnp.ones((), dt), jnp.zeros((), dt)
-
-    def end_row(at, twist, R, chord, natural_off):
-        # Clamped: s = R v. Natural (p̈ = 0): 2 s_k + s_{k±1} = 3 d.
-        nonlocal lower, diag, upper, rhs
-        if twist is not None:
-            row = (zero, one, zero, R @ twist[3:])
-        else:
-            row = (*natural_off, 3 * chord)
-        sel = i == at
-        lower = jnp.where(sel, row[0], lower)
-        diag = jnp.where(sel, row[1], diag)
-        upper = jnp.where(sel, row[2], upper)
-        rhs = jnp.where(sel[:, None], row[3], rhs)
-
-    end_row(0, kf.twist_start, kf.poses[0, :3, :3], d[0], (zero, 2 * one, one))
-    last = kf.poses[nv - 1, :3, :3]
-    end_row(nv - 1, kf.twist_end, last, d[jnp.maximum(nv - 2, 0)], (one, 2 * one, zero))
-    pad = i > nv - 1
-    lower = jnp.where(pad, zero, lower).at[0].set(zero)
-    diag = jnp.where(pad, one, diag)
-    upper = jnp.where(pad, zero, upper).at[-1].set(zero)
-    rhs = jnp.where(pad[:, None], zero, rhs)
-    s = jax.lax.linalg.tridiagonal_solve(lower, diag, upper, rhs)
+    nv = kf.n if kf.valid is None else num_valid(kf)
+    v0 = None if kf.twist_start is None else kf.poses[0, :3, :3] @ kf.twist_start[3:]
+    v1 = None if kf.twist_end is None else kf.poses[nv - 1, :3, :3] @ kf.twist_end[3:]
+    s = spline_slopes(h, jnp.diff(p, axis=0) / h[:, None], v0, v1, nv)
     c = hermite_coeffs(p[:-1], p[1:], s[:-1], s[1:], h)
     a0, a1 = _hermite_acc(p[:-1], p[1:], s[:-1], s[1:], h)
     dens = jnp.sum(a0 * a0 + a0 * a1 + a1 * a1, -1) * h / 3
-    e = jnp.sum(jnp.where(jnp.arange(n - 1) < nv - 1, dens, 0))
+    e = jnp.sum(jnp.where(jnp.arange(kf.n - 1) < nv - 1, dens, 0))
     return c, e
 
 

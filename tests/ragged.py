@@ -81,7 +81,8 @@ def compare_with_individual(sets, solve, rtol, info_keys=(), batched_solve=None)
         np.testing.assert_allclose(Vb, V, atol=rtol * vs * 10)
         rs = max(1.0, float(jnp.max(jnp.abs(Vd))))
         np.testing.assert_allclose(Vdb, Vd, atol=rtol * rs * 100)
-        np.testing.assert_allclose(Eb, E, rtol=rtol * 100)
+        # (atol: a set at rest or on a geodesic has an energy of pure rounding.)
+        np.testing.assert_allclose(Eb, E, rtol=rtol * 100, atol=1e-20)
         for k in info_keys:
             np.testing.assert_array_equal(infob[k], info[k])
     return worst

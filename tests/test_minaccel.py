@@ -118,8 +118,13 @@ def test_gauss_newton_never_increases_energy():
 
 
 def test_max_iters_one_is_not_converged():
+    # (The coupled solve: the split one is exact on this example after one step.)
     tr = sj.min_accel(
-        paper_keyframes(), max_iters=1, samples_per_segment=4, certify=False
+        paper_keyframes(),
+        max_iters=1,
+        samples_per_segment=4,
+        certify=False,
+        decouple=False,
     )
     assert not bool(tr.info["converged"])
     assert int(tr.info["iterations"]) == 1
