@@ -187,7 +187,11 @@ def test_park_brockett_left_invariant(data):
     ts = jnp.linspace(kf.times[0], kf.times[-1], 17)
     ref = sj.min_accel(kf, metric, certify=False)
     left = sj.min_accel(moved(kf, C, "left"), metric, certify=False)
-    assert bool(ref.info["converged"]) and bool(left.info["converged"])
+    # The split solve sees only R_kᵀR_{k+1} and the twists: the same
+    # iterations, converged or not (a draw that turns by nearly π in 0.375 s
+    # from rest stalls at m = 4, both ways).
+    assert bool(ref.info["converged"]) == bool(left.info["converged"])
+    assert int(ref.info["iterations"]) == int(left.info["iterations"])
     scale = (1 + np.abs(np.asarray(kf.poses)[:, :3, 3]).max()) * (
         1 + np.abs(C[:3, 3]).max()
     )
