@@ -179,3 +179,23 @@ def test_paper_example_is_exact(m):
     tr = paper_solve("hermite", m, decouple=True)
     assert tr.method == "min_accel-split" and bool(tr.info["converged"])
     assert planar_error(tr) < 1e-12
+
+
+def test_gradient_in_the_rotational_inertia(kf):
+    # The rotation depends on J (an anisotropic product metric): the implicit
+    # derivative along a symmetric direction of J against central differences.
+    J = jnp.array([[1.0, 0.2, 0.0], [0.2, 2.0, 0.1], [0.0, 0.1, 3.0]])
+    dJ = jnp.array([[0.0, 1.0, 0.0], [1.0, 0.5, 0.0], [0.0, 0.0, -1.0]])
+    t = _dense(kf, 9)
+
+    @jax.jit
+    def loss(J):
+        tr = sj.min_accel(kf, sj.LeftInvariant.product(J, 2.0))
+        return jnp.sum(jnp.sin(tr.pose(t)[:, :3, :3])), tr.info["converged"]
+
+    (_, ok), (d, _) = jax.jvp(loss, (J,), (dJ,))
+    assert bool(ok)
+    eps = 1e-5
+    fd = (loss(J + eps * dJ)[0] - loss(J - eps * dJ)[0]) / (2 * eps)
+    np.testing.assert_allclose(d, fd, rtol=1e-6, atol=1e-8)
+    assert abs(float(d)) > 1e-3  # the curve really moves with J
