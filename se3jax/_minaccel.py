@@ -349,7 +349,12 @@ def min_accel(
             Default ``None``: split wherever the metric allows it and the
             scheme is ``"hermite"``; ``False`` solves the coupled SE(3)
             problem (discretised in the position too). The returned
-            trajectory's ``method`` is ``"min_accel-split"`` when split.
+            trajectory's ``method`` is ``"min_accel-split"`` when split; its
+            ``info`` then describes the rotation's solve (``inertia`` over
+            the rotation's free variables: the position is the unique
+            minimiser of a strictly convex quadratic), with ``energy``,
+            ``warm_start_energy`` and ``energy_history`` including the
+            position's exact share.
 
     Raises:
         ValueError: unknown scheme, solver or checks, bad samples_per_segment,
