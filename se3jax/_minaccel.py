@@ -129,6 +129,47 @@ def history_length(max_iters: int) -> int:
     return max(64, 1 << int(max_iters).bit_length())
 
 
+def solve_and_certify(
+    solver, p, state0, num_nodes, controls, threshold, history_len, certify, exact
+):
+    """Run ``solver`` on ``p`` from ``state0``; with ``certify``, the Hessian's inertia.
+
+    Args:
+        exact: ``exact(state) -> (hessian, operator)``, the exact Hessian at
+            ``state`` as what the implicit derivative reuses (element terms or
+            the operator) and as the masked banded operator.
+
+    Returns:
+        ``(state, info, hessian)``: ``hessian`` is None unless the certificate
+        formed it (Newton's own matrix is at ``state`` or one polishing step
+        from it: good for the inertia, not for gradients).
+    """
+    tol, max_iters = controls
+    operator = None
+    if solver in _BANDED:
+        state, info, last = iterative_solve(
+            _BANDED[solver](), p, state0, num_nodes, max_iters, threshold, history_len
+        )
+        if solver == "newton":
+            operator = last
+    else:
+        from se3jax._external import solve_external
+
+        state, info = solve_external(
+            p, state0, num_nodes, max_iters, tol, solver, history_len
+        )
+        info["warm_start_energy"] = energy(p, state0)
+        info["energy"] = energy(p, state)
+    hessian = None
+    if certify and operator is None:
+        hessian, operator = exact(state)
+    if operator is not None:
+        n_pos, n_neg, n_zero = hessian_inertia(p, operator)
+        info["inertia"] = jnp.stack([n_pos, n_neg, n_zero])
+        info["is_minimum"] = (n_neg == 0) & (n_zero == 0)
+    return state, info, hessian
+
+
 def _solve_impl(
     kf,
     metric,
@@ -152,7 +193,7 @@ def _solve_impl(
         return Problem(scheme, metric, scheme.element_lengths(t_nodes, kf), mask, U)
 
     def run(kf, metric, controls):
-        tol, max_iters = controls
+        tol = controls[0]
         dtype = kf.dtype
         t_nodes = node_times(kf.times, m)
         warm = _expmap_local(kf, 8)
@@ -178,36 +219,18 @@ def _solve_impl(
             scale = E0 if S is None else S
             return (tol * tol + 32 * fi.eps) * (scale + fi.tiny) + floor
 
-        operator = None  # the exact Hessian's banded matrix, if formed
-        if solver in _BANDED:
-            state, info, last = iterative_solve(
-                _BANDED[solver](), p, state0, nn, max_iters, threshold, history_len
-            )
-            if solver == "newton":
-                operator = last
-        else:
-            from se3jax._external import solve_external
-
-            state, info = solve_external(
-                p, state0, nn, max_iters, tol, solver, history_len
-            )
-            info["warm_start_energy"] = energy(p, state0)
-            info["energy"] = energy(p, state)
-        hessian = None  # the exact Hessian at the returned state, if formed
-        if certify and operator is None:
+        def exact(state):
             if structured(scheme, metric):  # with the terms the gradient reuses
-                hessian = element_terms(problem(kf, metric), state)
-                operator = BandedOperator.from_elements(hessian.H, scheme.width, p.mask)
-            else:
-                operator = newton_linearize(p, state, nn).operator
-                hessian = operator
-        if operator is not None:
-            # (Newton's matrix is at `state`, or one polishing step from it:
-            # good for the inertia, not for gradients.)
-            n_pos, n_neg, n_zero = hessian_inertia(p, operator)
-            info["inertia"] = jnp.stack([n_pos, n_neg, n_zero])
-            info["is_minimum"] = (n_neg == 0) & (n_zero == 0)
-        return state, info, hessian
+                terms = element_terms(problem(kf, metric), state)
+                return terms, BandedOperator.from_elements(
+                    terms.H, scheme.width, p.mask
+                )
+            operator = newton_linearize(p, state, nn).operator
+            return operator, operator
+
+        return solve_and_certify(
+            solver, p, state0, nn, controls, threshold, history_len, certify, exact
+        )
 
     if batch_chunk is not None:
         run = in_chunks(run, batch_chunk)
@@ -435,26 +458,18 @@ def min_accel(
     if decouple:
         from se3jax._split import jitted_split
 
-        traj = jitted_split(at_top_level())(
-            kf,
-            metric,
-            (tol, jnp.asarray(max_iters, jnp.int32)),
-            m=m,
-            solver=solver,
-            history_len=history_length(max_iters),
-            certify=bool(certify),
-            batch_chunk=None if batch_chunk is None else int(batch_chunk),
-        )
-        return with_status(traj, status)
-    traj = _jitted_solve(at_top_level())(
+        solve, kw = jitted_split(at_top_level()), {}
+    else:
+        solve, kw = _jitted_solve(at_top_level()), {"scheme_name": scheme}
+    traj = solve(
         kf,
         metric,
         (tol, jnp.asarray(max_iters, jnp.int32)),
-        scheme_name=scheme,
         m=m,
         solver=solver,
         history_len=history_length(max_iters),
         certify=bool(certify),
         batch_chunk=None if batch_chunk is None else int(batch_chunk),
+        **kw,
     )
     return with_status(traj, status)

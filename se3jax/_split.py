@@ -34,19 +34,10 @@ from se3jax._implicit import element_terms, implicit_solution
 from se3jax._operator import BandedOperator
 from se3jax._ragged import num_valid
 from se3jax._so3hermite import RotationMetric, SO3HermiteScheme
-from se3jax._solvers import (
-    GaussNewton,
-    Newton,
-    Problem,
-    energy,
-    hessian_inertia,
-    iterative_solve,
-)
+from se3jax._solvers import Problem
 from se3jax._trajectory import Trajectory
 
 __all__ = ["jitted_split", "position_spline"]
-
-_BANDED = {"gauss-newton": GaussNewton, "newton": Newton}
 
 
 def position_spline(kf):
@@ -120,7 +111,12 @@ def _solve_split_impl(
     certify,
     batch_chunk=None,
 ):
-    from se3jax._minaccel import _MINIMISERS, _solution_energy, node_times
+    from se3jax._minaccel import (
+        _MINIMISERS,
+        _solution_energy,
+        node_times,
+        solve_and_certify,
+    )
 
     scheme = SO3HermiteScheme()
     key_idx = np.arange(kf.n) * m
@@ -134,7 +130,7 @@ def _solve_split_impl(
         return Problem(scheme, rmetric, scheme.element_lengths(t_nodes, kf), mask, U)
 
     def run(kf, rmetric, controls):
-        tol, max_iters = controls
+        tol = controls[0]
         dtype = kf.dtype
         t_nodes = node_times(kf.times, m)
         state0 = scheme.initial_state(kf, m, key_idx)
@@ -150,30 +146,13 @@ def _solve_split_impl(
         def threshold(E0):
             return (tol * tol + 32 * fi.eps) * (E0 + fi.tiny) + floor
 
-        operator = None
-        if solver in _BANDED:
-            state, info, last = iterative_solve(
-                _BANDED[solver](), p, state0, nn, max_iters, threshold, history_len
-            )
-            if solver == "newton":
-                operator = last
-        else:
-            from se3jax._external import solve_external
+        def exact(state):
+            terms = element_terms(problem(kf, rmetric), state)
+            return terms, BandedOperator.from_elements(terms.H, scheme.width, p.mask)
 
-            state, info = solve_external(
-                p, state0, nn, max_iters, tol, solver, history_len
-            )
-            info["warm_start_energy"] = energy(p, state0)
-            info["energy"] = energy(p, state)
-        hessian = None  # the exact Hessian at `state`, if formed (see _minaccel)
-        if certify and operator is None:
-            hessian = element_terms(problem(kf, rmetric), state)
-            operator = BandedOperator.from_elements(hessian.H, scheme.width, p.mask)
-        if operator is not None:
-            n_pos, n_neg, n_zero = hessian_inertia(p, operator)
-            info["inertia"] = jnp.stack([n_pos, n_neg, n_zero])
-            info["is_minimum"] = (n_neg == 0) & (n_zero == 0)
-        return state, info, hessian
+        return solve_and_certify(
+            solver, p, state0, nn, controls, threshold, history_len, certify, exact
+        )
 
     if batch_chunk is not None:
         run = in_chunks(run, batch_chunk)
