@@ -3,7 +3,7 @@
 Input is JSON or NPZ (told apart by content: an NPZ is a zip archive) holding
 any number of keyframe sets; every value is checked, and a fault is reported
 as a :class:`BatchFormatError` that names the set (index and name) and the
-field. README.md, section "Command line", documents the format;
+field. docs/cli.md documents the format;
 :data:`FORMAT_SUMMARY` is its short form for ``--help``. Output files are
 written by :mod:`se3jax._io_write`, metric files read by :mod:`se3jax._io_metric`.
 """
@@ -51,7 +51,7 @@ _FIELDS = (
 _FLAT_NAMES = "names"
 
 FORMAT_SUMMARY = f"""\
-input (JSON or NPZ, many keyframe sets; README.md, "Command line", has the details):
+input (JSON or NPZ, many keyframe sets; docs/cli.md has the details):
   JSON  {{"sets": [{{"name": "arm",                 (optional, unique; default "set<i>")
                    "times": [t0, t1, ...],          (n >= 2, strictly increasing)
                    "poses": [[4x4], ...],           (n homogeneous matrices)

@@ -313,7 +313,8 @@ def min_accel(
 
     Args:
         kf: one keyframe set (``jax.vmap`` for batches).
-        metric: ``ParkBrockett(α, β)`` (default), ``Klein()`` or ``LeftInvariant(W)``.
+        metric: ``ParkBrockett(α, β)`` (default), ``Klein()``,
+            ``LeftInvariant(W)`` or ``LeftInvariant.product(J, β)``.
         scheme: ``"hermite"`` (Lie-group cubic Hermite elements, fourth order,
             default) or ``"fd"`` (finite differences, second order).
         samples_per_segment: steps per keyframe interval (static; default 4 for
@@ -334,21 +335,8 @@ def min_accel(
             False). Newton reports them always; for the other solvers they
             cost one exact-Hessian evaluation, a program several times the
             size of the default solve (BENCHMARKS.md).
-    Returns:
-        a :class:`Trajectory` through every keyframe and every solved node, with
-        ``info``: ``iterations``, ``converged`` (the stopping test really passed),
-        ``energy`` (discrete), ``grad_norm``, ``stalled``, ``energy_history``
-        (the energy at each accepted Gauss–Newton / Newton iterate, NaN-padded to
-        the next power of two above ``max_iters``, at least 64),
-        ``warm_start_energy``, ``evaluations`` (Gauss–Newton and
-        Newton: the linearisations the loop made, accepted and rejected trials,
-        the warm start and the polishing step), ``inertia`` (of the
-        exact Hessian over the free variables: positive, negative, zero) and
-        ``is_minimum`` (Remark 4.1: that Hessian is positive definite; with
-        ``certify``).
-
-        checks: how bad input *values* are reported (static; see README
-            "Input validation"): ``"raise"`` (default) raises ``ValueError`` for
+        checks: how bad input *values* are reported (static; see
+            docs/validation.md): ``"raise"`` (default) raises ``ValueError`` for
             concrete input and stages ``equinox.branched_error_if`` for traced
             input (under ``vmap``: fails if any member is bad); ``"status"``
             never raises for values: ``info["input_ok"]``, ``info["input_fault"]``
@@ -360,10 +348,9 @@ def min_accel(
             that each chunk iterates until its own slowest member converges
             rather than the whole batch until the slowest of all (static;
             default ``None``: one piece). Worth it on CPU for batches of many
-            hundreds (256 is a good value; see README "Large batches"); it
+            hundreds (256 is a good value; see docs/batching.md); it
             adds about 1.8 s of tracing. Only the innermost vmapped axis is
             chunked. Results do not depend on it beyond rounding.
-
         decouple: solve a product metric (``ParkBrockett``,
             ``LeftInvariant.product(J, β)``) split (static): the position is
             the clamped cubic spline of the keyframe positions, exact, and the
@@ -378,6 +365,19 @@ def min_accel(
             minimiser of a strictly convex quadratic), with ``energy``,
             ``warm_start_energy`` and ``energy_history`` including the
             position's exact share.
+
+    Returns:
+        a :class:`Trajectory` through every keyframe and every solved node, with
+        ``info``: ``iterations``, ``converged`` (the stopping test really passed),
+        ``energy`` (discrete), ``grad_norm``, ``stalled``, ``energy_history``
+        (the energy at each accepted Gauss–Newton / Newton iterate, NaN-padded to
+        the next power of two above ``max_iters``, at least 64),
+        ``warm_start_energy``, ``evaluations`` (Gauss–Newton and
+        Newton: the linearisations the loop made, accepted and rejected trials,
+        the warm start and the polishing step), ``inertia`` (of the
+        exact Hessian over the free variables: positive, negative, zero) and
+        ``is_minimum`` (Remark 4.1: that Hessian is positive definite; with
+        ``certify``).
 
     Raises:
         ValueError: unknown scheme, solver or checks, bad samples_per_segment,

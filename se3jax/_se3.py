@@ -1,6 +1,6 @@
 """SE(3) in closed form: exp, log, adjoints and the Jacobians of exp.
 
-Conventions (see the README): a pose is a 4x4 homogeneous matrix
+Conventions (README.md, "Conventions"): a pose is a 4x4 homogeneous matrix
 ``[[R, p], [0, 1]]``; a twist is ``ξ = (ω, v)`` (rotation first, as in the
 paper) with ``hat(ξ) = [[ω̂, v], [0, 0]]``. ``dexp`` is the *right* Jacobian
 Φ: the body velocity of ``exp(ξ(t))`` is ``exp(ξ)⁻¹ d/dt exp(ξ) = Φ(ξ) ξ̇``.
