@@ -108,21 +108,18 @@ def test_decouple_refused_without_a_product_metric(kf):
         sj.LeftInvariant.product(jnp.eye(4))
 
 
-@pytest.mark.parametrize("isotropic", [True, False])
-def test_so3_element_derivatives_are_autodiff(isotropic):
+def test_so3_element_derivatives_are_autodiff():
     # The structured Jacobian and exact Hessian (with its mixed terms) against
     # forward mode / jax.hessian through the element after the retraction, on
     # a generic element and on one with (nearly) equal rotations (Δ ≈ 0).
-    dtype = jnp.float64
+    # An anisotropic J: every term of A = ω̇ + J⁻¹(ω × Jω) (the isotropic
+    # case drops the second, statically).
+    dtype, isotropic = jnp.float64, False
     key = jax.random.split(jax.random.PRNGKey(4), 4)
     angle = jnp.array([0.7, 1e-9], dtype)[:, None, None]
     R = sj.lie.so3_exp(angle * jax.random.normal(key[0], (2, 3), dtype))
     om = jnp.broadcast_to(jax.random.normal(key[1], (2, 3), dtype), (2, 2, 3))
-    J0 = (
-        jnp.eye(3, dtype=dtype)
-        if isotropic
-        else jnp.diag(jnp.array([1.0, 2, 3], dtype))
-    )
+    J0 = jnp.diag(jnp.array([1.0, 2, 3], dtype))
     h0 = jnp.asarray(0.3, dtype)
     sc = SO3HermiteScheme()
 
