@@ -16,11 +16,14 @@ option, method or metric, options that do not fit together).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
+from decimal import ROUND_HALF_EVEN, Decimal, InvalidOperation
 from pathlib import Path
 
 import numpy as np
@@ -33,13 +36,23 @@ from se3jax._cli_batch import (
 )
 from se3jax._io import FORMAT_SUMMARY, BatchFormatError, KeyframeSet, read_sets
 from se3jax._io_metric import read_metric_matrix
+from se3jax._io_traj import (
+    FORMATS,
+    format_stamp,
+    guess_format,
+    read_stamps,
+    read_trajectory,
+    write_trajectory,
+)
 from se3jax._io_write import atomic_outputs, write_csv, write_npz
 
 METHODS = ("expmap", "geodesic", "min-accel")
 METRIC_NAMES = ("park-brockett", "klein")
 CHARTS = ("global", "local")
 DEFAULT_NUM_TIMES = 101
-_OUTPUT_SUFFIXES = (".npz", ".csv")
+INPUT_FORMATS = ("json", "npz", *FORMATS)
+OUTPUT_FORMATS = ("npz", "csv", *FORMATS)
+_SUFFIX_FORMATS = {".npz": "npz", ".tum": "tum", ".kitti": "kitti"}
 
 
 def _build_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
@@ -87,9 +100,33 @@ def _build_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
         epilog=FORMAT_SUMMARY,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    ip.add_argument("input", nargs="?", metavar="INPUT", help="JSON or NPZ batch file")
     ip.add_argument(
-        "-o", "--output", metavar="OUTPUT", help="result file, .npz or .csv (required)"
+        "input",
+        nargs="?",
+        metavar="INPUT",
+        help="a JSON or NPZ batch of keyframe sets, or one trajectory file (TUM, "
+        "EuRoC CSV or KITTI)",
+    )
+    ip.add_argument(
+        "-o",
+        "--output",
+        metavar="OUTPUT",
+        help="result file (required): .npz, .csv, or a trajectory file .tum, .txt, "
+        ".kitti",
+    )
+    ip.add_argument(
+        "--format",
+        choices=INPUT_FORMATS,
+        help="INPUT's format; default: by content (NPZ, JSON) or suffix (.tum, "
+        ".kitti, .csv = EuRoC), else the field count of its first line "
+        "(8: TUM, 12: KITTI)",
+    )
+    ip.add_argument(
+        "--output-format",
+        choices=OUTPUT_FORMATS,
+        help="OUTPUT's format; default by suffix: .npz, .tum, .kitti; .txt is "
+        "TUM (KITTI for KITTI input); .csv is EuRoC for trajectory input, else "
+        "se3jax's CSV",
     )
     ip.add_argument(
         "--method",
@@ -127,11 +164,19 @@ def _build_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
     )
     when = ip.add_mutually_exclusive_group()
     when.add_argument(
-        "--times",
-        type=float,
+        "--at",
         nargs="+",
-        metavar="T",
-        help="sample every set at these times (each within every set's time span)",
+        metavar="T|FILE",
+        help="sample at these times (each within every set's span), or at the "
+        "stamps of FILE: one time in seconds per line, or a TUM or EuRoC file "
+        "(its first column; comma-separated files are in ns); stamps outside a "
+        "set's span are skipped",
+    )
+    when.add_argument(
+        "--rate",
+        type=float,
+        metavar="HZ",
+        help="sample every set at HZ from its first keyframe to its last",
     )
     when.add_argument(
         "--num-times",
@@ -139,6 +184,13 @@ def _build_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
         metavar="K",
         help=f"sample every set at K equally spaced times over its span, ends "
         f"included (default {DEFAULT_NUM_TIMES})",
+    )
+    ip.add_argument(
+        "--times",
+        nargs="+",
+        metavar="T|FILE",
+        help="KITTI input: the file of its keyframe times (seconds, one per "
+        "line). Numbers instead: the same as --at T ...",
     )
     ip.add_argument(
         "--plot", metavar="PNG", help="also draw the frames of each set to a PNG"
@@ -220,13 +272,61 @@ def _metric_label(choice: str | None) -> str:
     return "park-brockett" if choice is None else choice
 
 
-def _check_usage(args: argparse.Namespace, ip: argparse.ArgumentParser) -> None:
+@dataclass(frozen=True)
+class _Plan:
+    """What the options ask for, resolved: formats and where to sample."""
+
+    input_format: str
+    output_format: str
+    at: list[Decimal] | None = None  # sample times given as numbers (seconds)
+    at_file: str | None = None  # sample at the stamps of this file
+    kitti_times: str | None = None  # KITTI input: its keyframe times
+
+
+def _numbers(values: list[str]) -> list[Decimal] | None:
+    out = []
+    for v in values:
+        try:
+            d = Decimal(v)
+        except InvalidOperation:
+            return None
+        out.append(d)
+    return out
+
+
+def _input_format(path: str) -> str:
+    fmt = guess_format(path)
+    if fmt is not None:
+        return fmt
+    try:
+        with open(path, "rb") as f:
+            return "npz" if f.read(4) == b"PK\x03\x04" else "json"
+    except OSError:
+        return "json"  # read_sets reports the unreadable file
+
+
+def _output_format(out: Path, input_format: str) -> str | None:
+    suffix = out.suffix.lower()
+    trajectory_in = input_format in FORMATS
+    if suffix == ".txt":
+        return "kitti" if input_format == "kitti" else "tum"
+    if suffix == ".csv":
+        return "euroc" if trajectory_in else "csv"
+    return _SUFFIX_FORMATS.get(suffix)
+
+
+def _check_usage(args: argparse.Namespace, ip: argparse.ArgumentParser) -> _Plan:
     """Options that do not fit together: ``ip.error`` (exit status 2)."""
     if args.output is None:
         ip.error("the following argument is required: -o/--output")
     out = Path(args.output)
-    if out.suffix.lower() not in _OUTPUT_SUFFIXES:
-        ip.error(f"-o/--output must end in .npz or .csv, got {args.output!r}")
+    in_fmt = args.format or _input_format(args.input)
+    out_fmt = args.output_format or _output_format(out, in_fmt)
+    if out_fmt is None:
+        ip.error(
+            f"-o/--output must end in .npz, .csv, .tum, .txt or .kitti (or give "
+            f"--output-format), got {args.output!r}"
+        )
     if args.plot is not None:
         if Path(args.plot).suffix.lower() != ".png":
             ip.error(f"--plot must end in .png, got {args.plot!r}")
@@ -235,6 +335,43 @@ def _check_usage(args: argparse.Namespace, ip: argparse.ArgumentParser) -> None:
     for target in (args.output, args.plot):
         if target is not None and not Path(target).resolve().parent.is_dir():
             ip.error(f"cannot write {target!r}: its directory does not exist")
+    plan = _Plan(in_fmt, out_fmt)
+    if args.times is not None:
+        numbers = _numbers(args.times)
+        if numbers is not None:
+            if args.at is not None or args.rate is not None or args.num_times:
+                ip.error("--times T ... is --at T ...: give one of them")
+            plan = dataclasses.replace(plan, at=numbers)
+        elif in_fmt != "kitti":
+            ip.error(
+                "--times FILE gives the keyframe times of KITTI input only; "
+                "sample times are --at T ... or --at FILE"
+            )
+        elif len(args.times) != 1 or not Path(args.times[0]).is_file():
+            ip.error(f"--times must name one existing file, got {args.times!r}")
+        else:
+            plan = dataclasses.replace(plan, kitti_times=args.times[0])
+    if in_fmt == "kitti" and plan.kitti_times is None:
+        ip.error(
+            "a KITTI file holds no times: give them with --times FILE (seconds, "
+            "one per line)"
+        )
+    if args.at is not None:
+        numbers = _numbers(args.at)
+        if numbers is not None:
+            if not all(d.is_finite() for d in numbers):
+                ip.error("--at must be finite numbers")
+            plan = dataclasses.replace(plan, at=numbers)
+        elif len(args.at) != 1 or not Path(args.at[0]).is_file():
+            ip.error(
+                f"--at takes numbers or one existing file of stamps, got {args.at!r}"
+            )
+        else:
+            plan = dataclasses.replace(plan, at_file=args.at[0])
+    if plan.at is not None and not all(d.is_finite() for d in plan.at):
+        ip.error("--times must be finite numbers")
+    if args.rate is not None and not (math.isfinite(args.rate) and args.rate > 0):
+        ip.error("--rate must be a positive number of samples per second")
     if args.metric == "klein" and args.method != "min-accel":
         ip.error(
             "--metric klein needs --method min-accel: the Klein form is indefinite "
@@ -260,10 +397,9 @@ def _check_usage(args: argparse.Namespace, ip: argparse.ArgumentParser) -> None:
         ip.error("--chart applies to --method expmap only")
     if args.num_times is not None and args.num_times < 2:
         ip.error("--num-times must be at least 2")
-    if args.times is not None and not all(math.isfinite(t) for t in args.times):
-        ip.error("--times must be finite numbers")
     if args.batch_size < 1:
         ip.error("--batch-size must be at least 1")
+    return plan
 
 
 def _metric(choice: str | None):
@@ -285,46 +421,157 @@ def _metric(choice: str | None):
     return sj.LeftInvariant(W)
 
 
+class _Samples:
+    """Where each set is sampled: local float64 times and, for trajectory
+    files, the exact stamps in integer nanoseconds."""
+
+    def __init__(self, local: list[np.ndarray], stamps: list[np.ndarray]):
+        self.local, self.stamps = local, stamps
+
+
+def _ns(seconds: Decimal) -> int:
+    return int((seconds * 10**9).to_integral_value(ROUND_HALF_EVEN))
+
+
 def _sample_times(
-    sets: Sequence[KeyframeSet], times: list[float] | None, num: int | None
-) -> list[np.ndarray]:
-    if times is None:
-        k = DEFAULT_NUM_TIMES if num is None else num
-        return [np.linspace(s.times[0], s.times[-1], k) for s in sets]
-    t = np.asarray(times, np.float64)
+    sets: Sequence[KeyframeSet],
+    origin: int,
+    plan: _Plan,
+    rate: float | None,
+    num: int | None,
+    notes: list[str],
+) -> _Samples:
+    """Sample times of every set, ``origin`` the ns stamp of local time 0.
+
+    Numbers outside a set's span are refused; stamps of a file outside it are
+    skipped (a sensor's stream usually outlasts the keyframes), with a note.
+    """
+    local, stamps = [], []
+    given = None
+    if plan.at is not None:
+        given = np.asarray([_ns(d) for d in plan.at], np.int64)
+    elif plan.at_file is not None:
+        given = read_stamps(plan.at_file)
     for s in sets:
         t0, t1 = float(s.times[0]), float(s.times[-1])
-        slack = 1e-12 * max(1.0, abs(t0), abs(t1))
-        outside = (t < t0 - slack) | (t > t1 + slack)
-        if np.any(outside):
-            bad = float(t[np.argmax(outside)])
-            raise InterpolationError(
-                f"{s.label}: --times {bad:g} lies outside the set's keyframe times "
-                f"[{t0:g}, {t1:g}]"
-            )
-    return [np.clip(t, s.times[0], s.times[-1]) for s in sets]
+        # The set's span in stamps (exact for a trajectory file's keyframes).
+        a = origin + round(t0 * 1e9)
+        b = origin + round(t1 * 1e9)
+        if given is not None:
+            inside = (given >= a) & (given <= b)
+            if plan.at is not None and not np.all(inside):
+                bad = plan.at[int(np.argmin(inside))]
+                raise InterpolationError(
+                    f"{s.label}: --at {bad} lies outside the set's keyframe times "
+                    f"[{format_stamp(a, 'tum').rstrip('0').rstrip('.')}, "
+                    f"{format_stamp(b, 'tum').rstrip('0').rstrip('.')}]"
+                )
+            ns = given[inside]
+            if ns.shape[0] == 0:
+                raise InterpolationError(
+                    f"{s.label}: no stamp of {plan.at_file} lies within the set's "
+                    "keyframe times"
+                )
+            if ns.shape[0] < given.shape[0]:
+                notes.append(
+                    f"{s.label}: {given.shape[0] - ns.shape[0]} of "
+                    f"{given.shape[0]} stamps of {plan.at_file} lie outside its "
+                    "keyframe times and were skipped"
+                )
+        elif rate is not None:
+            count = math.floor((b - a) * 1e-9 * rate * (1 + 1e-12)) + 1
+            ns = a + np.round(np.arange(count) * (1e9 / rate)).astype(np.int64)
+            ns = ns[ns <= b]
+        else:
+            k = DEFAULT_NUM_TIMES if num is None else num
+            t = np.linspace(t0, t1, k)
+            local.append(t)
+            stamps.append(origin + np.round(t * 1e9).astype(np.int64))
+            continue
+        stamps.append(ns)
+        # Local seconds from the exact difference (exact below 2⁵³ ns ≈ 104 days).
+        local.append(np.clip((ns - origin).astype(np.float64) * 1e-9, t0, t1))
+    return _Samples(local, stamps)
+
+
+def _read_input(path: str, plan: _Plan, notes: list[str]):
+    """``(sets, origin)``: the keyframe sets and the ns stamp of local time 0."""
+    if plan.input_format not in FORMATS:
+        return read_sets(path), 0
+    tf = read_trajectory(path, plan.input_format, plan.kitti_times)
+    if tf.adjustment_note is not None:
+        notes.append(tf.adjustment_note)
+    origin = int(tf.stamps[0])
+    # Local float64 seconds from the exact integer differences.
+    times = (tf.stamps - origin).astype(np.float64) * 1e-9
+    name = Path(path).stem or "trajectory"
+    return [KeyframeSet(0, name, times, tf.poses)], origin
+
+
+def _write(
+    plan: _Plan, args, temps, results, samples: _Samples, sets, origin: int
+) -> None:
+    fmt = plan.output_format
+    if fmt in FORMATS:
+        (r,) = results
+        write_trajectory(
+            temps[0],
+            fmt,
+            samples.stamps[r.index],
+            r.poses,
+            r.twists,
+            times_path=temps[1] if fmt == "kitti" else None,
+        )
+        return
+    if origin:
+        # Trajectory input to NPZ/CSV: times in the file's own time base.
+        for r in results:
+            r.times = samples.stamps[r.index].astype(np.float64) * 1e-9
+    if fmt == "csv":
+        write_csv(temps[0], results)
+    else:
+        meta = {"method": args.method, "metric": _metric_label(args.metric)}
+        if args.method == "expmap":
+            meta["chart"] = args.chart or "global"
+        write_npz(temps[0], results, meta)
+
+
+def kitti_times_path(output: str | os.PathLike) -> Path:
+    """Where a KITTI output's times go: ``<stem>_times.txt`` beside it."""
+    out = Path(output)
+    return out.with_name(out.stem + "_times.txt")
 
 
 def _interpolate(args: argparse.Namespace, ip: argparse.ArgumentParser) -> int:
     if args.input is None:
         ip.print_help()
         return 0
-    _check_usage(args, ip)
+    plan = _check_usage(args, ip)
     import jax
 
     jax.config.update("jax_enable_x64", True)
     started = time.monotonic()
+    notes: list[str] = []
     try:
         metric = _metric(args.metric)
-        sets = read_sets(args.input)
-        sample_times = _sample_times(sets, args.times, args.num_times)
+        sets, origin = _read_input(args.input, plan, notes)
+        if plan.output_format in FORMATS and len(sets) != 1:
+            raise BatchFormatError(
+                f"{args.input}: holds {len(sets)} sets, but a "
+                f"{plan.output_format.upper()} file holds one trajectory "
+                "(write .npz or .csv)"
+            )
+        samples = _sample_times(sets, origin, plan, args.rate, args.num_times, notes)
+        if not args.quiet:
+            for note in notes:
+                print(f"se3jax interpolate: note: {note}", file=sys.stderr)
         progress = Progress(
             len(sets), sys.stderr.isatty() and not args.quiet, sys.stderr
         )
         try:
             results = solve_sets(
                 sets,
-                sample_times,
+                samples.local,
                 method=args.method,
                 metric=metric,
                 chart=args.chart or "global",
@@ -335,19 +582,17 @@ def _interpolate(args: argparse.Namespace, ip: argparse.ArgumentParser) -> int:
             )
         finally:
             progress.close()
-        targets = [args.output] + ([args.plot] if args.plot else [])
+        targets = [args.output]
+        if plan.output_format == "kitti":
+            targets.append(kitti_times_path(args.output))
+        if args.plot:
+            targets.append(args.plot)
         with atomic_outputs(*targets) as temps:
-            if Path(args.output).suffix.lower() == ".csv":
-                write_csv(temps[0], results)
-            else:
-                meta = {"method": args.method, "metric": _metric_label(args.metric)}
-                if args.method == "expmap":
-                    meta["chart"] = args.chart or "global"
-                write_npz(temps[0], results, meta)
+            _write(plan, args, temps, results, samples, sets, origin)
             if args.plot:
                 from se3jax._cli_plot import plot_sets
 
-                plot_sets(temps[1], sets, results, args.method)
+                plot_sets(temps[-1], sets, results, args.method)
     except (BatchFormatError, InterpolationError) as e:
         print(f"se3jax interpolate: error: {e}", file=sys.stderr)
         return 1
@@ -360,10 +605,11 @@ def _interpolate(args: argparse.Namespace, ip: argparse.ArgumentParser) -> int:
                 file=sys.stderr,
             )
     if not args.quiet:
-        k = results[0].times.shape[0]
-        plot = f" and {args.plot}" if args.plot else ""
+        k = sum(r.times.shape[0] for r in results)
+        extra = targets[1:]
+        also = "".join(f" and {t}" for t in extra)
         print(
-            f"wrote {args.output}{plot}: {len(results)} sets × {k} times, "
+            f"wrote {args.output}{also}: {len(results)} sets, {k} samples, "
             f"--method {args.method}, {time.monotonic() - started:.1f} s"
         )
     return 0

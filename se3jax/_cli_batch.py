@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import logging
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, TextIO
@@ -65,6 +66,10 @@ def _solvers(
     return one, jax.jit(
         jax.vmap(one, in_axes=(0, 0, None)), compiler_options=sj.compiler_options()
     )
+
+
+def _pad(t: np.ndarray, width: int) -> np.ndarray:
+    return np.concatenate([t, np.full(width - t.shape[0], t[-1])])
 
 
 def _stack(members: Sequence[KeyframeSet]):
@@ -129,12 +134,27 @@ def _quiet_callback_errors() -> Iterator[None]:
 
 
 class Progress:
-    """A one-line progress bar on a terminal (silent when disabled)."""
+    """A one-line progress bar on a terminal (silent when disabled).
+
+    While enabled, a background thread redraws the line twice a second, so the
+    elapsed time keeps moving during one long compilation or solve (a single
+    set of thousands of keyframes).
+    """
 
     def __init__(self, total: int, enabled: bool, stream: TextIO):
         self.total, self.done, self.enabled, self.stream = total, 0, enabled, stream
         self.start = time.monotonic()
         self.note = ""
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = None
+        if enabled:
+            self._thread = threading.Thread(target=self._tick, daemon=True)
+            self._thread.start()
+
+    def _tick(self) -> None:
+        while not self._stop.wait(0.5):
+            self.show()
 
     def show(self, note: str | None = None) -> None:
         if note is not None:
@@ -144,21 +164,27 @@ class Progress:
         width = 28
         filled = round(width * self.done / max(self.total, 1))
         elapsed = int(time.monotonic() - self.start)
-        self.stream.write(
-            f"\rinterpolate [{'#' * filled}{'.' * (width - filled)}] "
-            f"{self.done}/{self.total} sets {elapsed // 60}:{elapsed % 60:02d} "
-            f"{self.note:<34}"
-        )
-        self.stream.flush()
+        with self._lock:
+            self.stream.write(
+                f"\rinterpolate [{'#' * filled}{'.' * (width - filled)}] "
+                f"{self.done}/{self.total} sets {elapsed // 60}:{elapsed % 60:02d} "
+                f"{self.note:<34}"
+            )
+            self.stream.flush()
 
     def advance(self, count: int) -> None:
         self.done += count
         self.show()
 
     def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
         if self.enabled:
-            self.stream.write("\n")
-            self.stream.flush()
+            self.show()
+            with self._lock:
+                self.stream.write("\n")
+                self.stream.flush()
 
 
 def solve_sets(
@@ -182,7 +208,7 @@ def solve_sets(
 
     Args:
         sets: validated keyframe sets.
-        sample_times: one ``(K,)`` array of sample times per set (same K for all).
+        sample_times: one ``(K,)`` array of sample times per set (K may differ).
         method: ``"expmap"``, ``"geodesic"`` or ``"min-accel"``.
         metric: the se3jax metric (min-accel's W, and the reported energy's).
         chart: exp-map chart.
@@ -215,7 +241,12 @@ def solve_sets(
             chunk = idx[pos : pos + size]
             padded = chunk + [chunk[-1]] * (size - len(chunk))
             members = [sets[i] for i in padded]
-            times = jnp.asarray(np.stack([sample_times[i] for i in padded]))
+            # Sets may have different sample counts: pad each to the chunk's
+            # largest by repeating its last time, trimmed again below.
+            width = max(sample_times[i].shape[0] for i in padded)
+            times = jnp.asarray(
+                np.stack([_pad(sample_times[i], width) for i in padded])
+            )
             if progress is not None:
                 progress.show(f"n={n} twists={ends or 'none'}")
             try:
@@ -235,7 +266,8 @@ def solve_sets(
                 raise located from e
             for j, i in enumerate(chunk):
                 s = sets[i]
-                poses, twists = out["poses"][j], out["twists"][j]
+                k = sample_times[i].shape[0]
+                poses, twists = out["poses"][j][:k], out["twists"][j][:k]
                 if not (np.all(np.isfinite(poses)) and np.all(np.isfinite(twists))):
                     raise InterpolationError(
                         f"{s.label}: --method {method} gave non-finite poses or "

@@ -31,6 +31,7 @@ __all__ = [
     "BatchFormatError",
     "KeyframeSet",
     "read_sets",
+    "rotations_from_quaternions",
 ]
 
 #: Largest accepted ``max |RᵀR − I|`` of a 4x4 pose's rotation block (and
@@ -248,7 +249,8 @@ def _check_poses(c: _Checker, value: Any, n: int) -> np.ndarray:
     return out
 
 
-def _rotations_from_quaternions(q: np.ndarray) -> np.ndarray:
+def rotations_from_quaternions(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``(..., 3, 3)`` of unit quaternions ``(..., 4)``, ``(w, x, y, z)``."""
     w, x, y, z = np.moveaxis(q, -1, 0)
     return np.stack(
         [
@@ -278,7 +280,7 @@ def _check_quaternion_poses(c: _Checker, quats: Any, trans: Any, n: int) -> np.n
             f"{norms[i]:.6g} (accepted within {QUATERNION_TOL:g} of 1, then normalised)",
         )
     poses = np.zeros((n, 4, 4))
-    poses[:, :3, :3] = _rotations_from_quaternions(q / norms[:, None])
+    poses[:, :3, :3] = rotations_from_quaternions(q / norms[:, None])
     poses[:, :3, 3] = p
     poses[:, 3, 3] = 1.0
     return poses

@@ -20,7 +20,7 @@ import pytest
 
 import se3jax as sj
 from se3jax._cli import main
-from se3jax._io import _rotations_from_quaternions
+from se3jax._io import rotations_from_quaternions
 from se3jax._io_write import CSV_COLUMNS, quaternions_from_rotations
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -172,7 +172,7 @@ def test_quaternions_to_csv_at_times(tmp_path):
         np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-12)
         ref = np.asarray(traj.pose(np.asarray(times)))
         np.testing.assert_allclose(
-            _rotations_from_quaternions(q), ref[:, :3, :3], atol=1e-10
+            rotations_from_quaternions(q), ref[:, :3, :3], atol=1e-10
         )
         np.testing.assert_allclose(p, ref[:, :3, 3], atol=1e-10)
         np.testing.assert_allclose(V, traj.twist(np.asarray(times)), atol=1e-9)
@@ -415,7 +415,7 @@ def test_bad_metric_file(tmp_path, capsys):
         (["--metric", "klein"], "--metric klein needs --method min-accel"),
         (["--samples-per-segment", "4"], "--method min-accel only"),
         (["--coupled"], "--coupled applies to --method min-accel only"),
-        (["-o", "out.txt"], "must end in .npz or .csv"),
+        (["-o", "out.dat"], "must end in .npz, .csv, .tum, .txt or .kitti"),
     ],
 )
 def test_usage_errors(tmp_path, capsys, extra, expected):
