@@ -1,10 +1,12 @@
 """The ``se3jax`` command line: ``se3jax demo`` and ``se3jax interpolate``.
 
-``interpolate`` reads a batch file of keyframe sets (:mod:`se3jax._io`),
-groups the sets by shape — number of keyframes and which end twists are given —
-and solves each group with one ``jax.jit(jax.vmap(...))`` (one compilation per
-group shape, batches of ``--batch-size`` padded to a fixed size), samples every
-trajectory at the requested times and writes NPZ or CSV, and optionally a PNG.
+``interpolate`` reads a batch file of keyframe sets (:mod:`se3jax._io`) or
+one TUM / EuRoC / KITTI trajectory (:mod:`se3jax._io_traj`, stamps held as
+integer nanoseconds and solved from a local time origin), groups the sets by
+shape — number of keyframes and which end twists are given — and solves each
+group with one ``jax.jit(jax.vmap(...))`` (one compilation per group shape,
+batches of ``--batch-size`` padded to a fixed size), samples every trajectory
+where asked and writes NPZ, CSV or a trajectory file, and optionally a PNG.
 Output files appear only when everything succeeded.
 
 Exit status: 0 success (also ``se3jax interpolate`` without arguments, which
@@ -159,8 +161,9 @@ def _build_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
     ip.add_argument(
         "--chart",
         choices=CHARTS,
-        help="expmap: the paper's global chart (default) or local charts "
-        "(needed when a keyframe turns by π or more away from the first)",
+        help="expmap: the paper's global chart (default for JSON/NPZ batches) or "
+        "local charts (needed when a keyframe turns by π or more away from the "
+        "first; default for TUM/EuRoC/KITTI files)",
     )
     when = ip.add_mutually_exclusive_group()
     when.add_argument(
@@ -508,9 +511,8 @@ def _read_input(path: str, plan: _Plan, notes: list[str]):
     return [KeyframeSet(0, name, times, tf.poses)], origin
 
 
-def _write(
-    plan: _Plan, args, temps, results, samples: _Samples, sets, origin: int
-) -> None:
+def _write(plan: _Plan, args, temps, results, samples: _Samples, origin: int) -> None:
+    """Write the results in the output format (trajectory files: exact stamps)."""
     fmt = plan.output_format
     if fmt in FORMATS:
         (r,) = results
@@ -532,8 +534,16 @@ def _write(
     else:
         meta = {"method": args.method, "metric": _metric_label(args.metric)}
         if args.method == "expmap":
-            meta["chart"] = args.chart or "global"
+            meta["chart"] = _chart(args, plan)
         write_npz(temps[0], results, meta)
+
+
+def _chart(args: argparse.Namespace, plan: _Plan) -> str:
+    """The exp-map chart: the paper's global one for batches; local charts for
+    a trajectory file, which usually turns by more than π over its length."""
+    if args.chart is not None:
+        return args.chart
+    return "local" if plan.input_format in FORMATS else "global"
 
 
 def kitti_times_path(output: str | os.PathLike) -> Path:
@@ -574,7 +584,7 @@ def _interpolate(args: argparse.Namespace, ip: argparse.ArgumentParser) -> int:
                 samples.local,
                 method=args.method,
                 metric=metric,
-                chart=args.chart or "global",
+                chart=_chart(args, plan),
                 samples_per_segment=args.samples_per_segment,
                 decouple=False if args.coupled else None,
                 batch_size=args.batch_size,
@@ -588,7 +598,7 @@ def _interpolate(args: argparse.Namespace, ip: argparse.ArgumentParser) -> int:
         if args.plot:
             targets.append(args.plot)
         with atomic_outputs(*targets) as temps:
-            _write(plan, args, temps, results, samples, sets, origin)
+            _write(plan, args, temps, results, samples, origin)
             if args.plot:
                 from se3jax._cli_plot import plot_sets
 
@@ -609,7 +619,8 @@ def _interpolate(args: argparse.Namespace, ip: argparse.ArgumentParser) -> int:
         extra = targets[1:]
         also = "".join(f" and {t}" for t in extra)
         print(
-            f"wrote {args.output}{also}: {len(results)} sets, {k} samples, "
+            f"wrote {args.output}{also}: {len(results)} "
+            f"set{'s' if len(results) != 1 else ''}, {k} samples, "
             f"--method {args.method}, {time.monotonic() - started:.1f} s"
         )
     return 0

@@ -105,33 +105,14 @@ def test_twist_and_rate_is_the_body_velocity(theta):
     np.testing.assert_allclose(Vd, (body(1e-4) - body(-1e-4)) / 2e-4, atol=1e-5)
 
 
-@pytest.mark.parametrize(
-    ("metric", "step", "dtype"),
-    [
-        (sj.ParkBrockett(1.0, 2.0), "random", jnp.float64),
-        ("coupled", "random", jnp.float64),
-        (sj.ParkBrockett(1.0, 2.0), "near identity", jnp.float64),
-        (sj.ParkBrockett(1.0, 2.0), "rest", jnp.float64),
-        (sj.ParkBrockett(1.0, 2.0), "near pi", jnp.float64),
-        ("coupled", "near pi", jnp.float64),
-        (sj.ParkBrockett(1.0, 2.0), "random", jnp.float32),
-        (sj.ParkBrockett(1.0, 2.0), "near pi", jnp.float32),
-    ],
-)
-def test_structured_jacobian_is_exact(metric, step, dtype):
-    # Gauss–Newton uses HermiteScheme.residual_jacobian (closed-form point
-    # Jacobians, _pointjac.py); its value and Jacobian must equal forward mode
-    # through the exact retracted residual, also where the element's relative
-    # rotation takes the Taylor branches (near identity) or is close to π.
-    from se3jax._hermite import HermiteData, HermiteScheme
-    from se3jax._minaccel import residual_factor
+def _coupled_metric():
+    rng = np.random.default_rng(2)
+    Q, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    return sj.LeftInvariant(jnp.asarray(Q @ np.diag(np.arange(1, 7.0)) @ Q.T))
 
-    if metric == "coupled":
-        rng = np.random.default_rng(2)
-        Q, _ = np.linalg.qr(rng.normal(size=(6, 6)))
-        metric = sj.LeftInvariant(jnp.asarray(Q @ np.diag(np.arange(1, 7.0)) @ Q.T))
-    U = residual_factor(metric.matrix()).astype(dtype)
-    sc = HermiteScheme()
+
+def _element(step, dtype):
+    """Two nodes ``(g, V)`` whose relative pose is of the kind ``step``."""
     rng = np.random.default_rng(8)
     g0 = L.exp(jnp.asarray(rng.normal(size=6)))
     rel = rng.normal(size=6)
@@ -143,21 +124,59 @@ def test_structured_jacobian_is_exact(metric, step, dtype):
     V = jnp.asarray(rng.normal(size=(2, 6)), dtype)
     if step == "rest":  # ξ small at every quadrature point: the Taylor branches
         V = 1e-6 * V
+    return g, V
+
+
+@pytest.mark.parametrize(
+    ("metric", "dtype", "steps"),
+    [
+        ("pb", jnp.float64, ("random", "near identity", "rest", "near pi")),
+        ("coupled", jnp.float64, ("random", "near pi")),
+        ("pb", jnp.float32, ("random", "near pi")),
+    ],
+)
+def test_structured_jacobian_is_exact(metric, dtype, steps):
+    # Gauss–Newton uses HermiteScheme.residual_jacobian (closed-form point
+    # Jacobians, _pointjac.py); its value and Jacobian must equal forward mode
+    # through the exact retracted residual, also where the element's relative
+    # rotation takes the Taylor branches (near identity) or is close to π.
+    # One program per metric and dtype, vmapped over the kinds of step.
+    from se3jax._hermite import HermiteData, HermiteScheme
+    from se3jax._minaccel import residual_factor
+
+    metric = sj.ParkBrockett(1.0, 2.0) if metric == "pb" else _coupled_metric()
+    U = residual_factor(metric.matrix()).astype(dtype)
+    sc = HermiteScheme()
+    g, V = (
+        jnp.stack(x) for x in zip(*(_element(s, dtype) for s in steps), strict=True)
+    )
     d = HermiteData(jnp.asarray(0.7, dtype))
-    x0 = jnp.zeros((2, 12), dtype)
 
-    def exact(x):
-        return sc.element_residual(sc.retract_local((g, V), x), d, metric, U)
+    @jax.jit
+    @jax.vmap
+    def both(g, V):
+        def exact(x):
+            return sc.element_residual(sc.retract_local((g, V), x), d, metric, U)
 
-    J, r = sc.residual_jacobian((g, V), d, metric, U)
-    Je = jax.jacfwd(exact)(x0).reshape(r.shape[0], 24)
-    if dtype == jnp.float64:
-        np.testing.assert_allclose(r, exact(x0), atol=1e-13)
-        np.testing.assert_allclose(J, Je, rtol=1e-10, atol=1e-11)
-    else:
-        scale = float(jnp.abs(Je).max())
-        np.testing.assert_allclose(r, exact(x0), atol=1e-5 * float(jnp.abs(r).max()))
-        np.testing.assert_allclose(J, Je, atol=2e-5 * scale)
+        x0 = jnp.zeros((2, 12), dtype)
+        return sc.residual_jacobian((g, V), d, metric, U), (
+            exact(x0),
+            jax.jacfwd(exact)(x0),
+        )
+
+    (Js, rs), (r_ex, J_ex) = both(g, V)
+    for i, step in enumerate(steps):
+        J, r = Js[i], rs[i]
+        Je = J_ex[i].reshape(r.shape[0], 24)
+        if dtype == jnp.float64:
+            np.testing.assert_allclose(r, r_ex[i], atol=1e-13, err_msg=step)
+            np.testing.assert_allclose(J, Je, rtol=1e-10, atol=1e-11, err_msg=step)
+        else:
+            scale = float(jnp.abs(Je).max())
+            np.testing.assert_allclose(
+                r, r_ex[i], atol=1e-5 * float(jnp.abs(r).max()), err_msg=step
+            )
+            np.testing.assert_allclose(J, Je, atol=2e-5 * scale, err_msg=step)
 
 
 @pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
@@ -221,9 +240,7 @@ def test_structured_hessian_is_exact(metric, dtype):
     from se3jax._hermite import HermiteData, HermiteScheme
 
     if metric == "coupled":
-        rng = np.random.default_rng(2)
-        Q, _ = np.linalg.qr(rng.normal(size=(6, 6)))
-        metric = sj.LeftInvariant(jnp.asarray(Q @ np.diag(np.arange(1, 7.0)) @ Q.T))
+        metric = _coupled_metric()
     sc = HermiteScheme()
     rng = np.random.default_rng(9)
     rel = rng.normal(size=(5, 6))
