@@ -139,7 +139,7 @@ def test_euroc_velocity_column_is_the_world_velocity(tmp_path, keyframes):
     import se3jax as sj
 
     kf = sj.Keyframes(jnp.asarray(poses), jnp.asarray((stamps - stamps[0]) * 1e-9))
-    tr = sj.expmap_spline(kf)
+    tr = sj.expmap_spline(kf, chart="local")  # the default for trajectory files
     t = jnp.asarray((s - stamps[0]) * 1e-9)
     g, V = np.asarray(tr.pose(t)), np.asarray(tr.twist(t))
     np.testing.assert_allclose(rows[:, 1:4], g[:, :3, 3], atol=1e-12)
