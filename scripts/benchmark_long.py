@@ -71,16 +71,24 @@ def measure(name: str, n: int, repeats: int) -> dict:
     return {"first": first, "run": run, "mem": total, "iters": iters}
 
 
-def main(argv=None) -> None:
+def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=None, help="write a section of this Markdown file")
     ap.add_argument("--ns", default="200,2000", help="keyframe counts, smallest first")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument(
+        "--methods", default=None, help="comma-separated substrings of method names"
+    )
     args = ap.parse_args(argv)
+    names = [
+        m
+        for m in METHODS
+        if args.methods is None or any(x in m for x in args.methods.split(","))
+    ]
     ns = [int(x) for x in args.ns.split(",")]
     where = machine()
     rows = []
-    for name in METHODS:
+    for name in names:
         res = {n: measure(name, n, args.repeats) for n in ns}
         for n in ns:
             r = res[n]
@@ -116,10 +124,12 @@ def main(argv=None) -> None:
         "outputs, temporaries).\n\n" + head + body + "\n" + ratios + "\n"
     )
     print(text)
+    out = {name: (t, m) for name, _, t, m in rows}
     if args.out:
         write_section(
             args.out, "Long sequences: one set of thousands of keyframes", text
         )
+    return out
 
 
 if __name__ == "__main__":

@@ -64,3 +64,16 @@ def test_latency_benchmark_writes_its_section(tmp_path):
     assert len(cells) == 2 and all(c.endswith(" ms") for c in cells), row
     latency = [float(c.split(" s /")[0]) for c in cells]
     assert all(x > 0 for x in latency)
+
+
+@pytest.mark.slow
+def test_long_sequence_benchmark_writes_its_section(tmp_path):
+    out = tmp_path / "B.md"
+    ratios = load("benchmark_long").main(
+        ["--ns", "6,12", "--repeats", "1", "--methods", "geodesic", "--out", str(out)]
+    )
+    text = out.read_text()
+    assert "## Long sequences: one set of thousands of keyframes" in text
+    assert "| geodesic_path | 12 |" in text and "Machine:" in text
+    (time_ratio, memory_ratio) = ratios["geodesic_path"]
+    assert time_ratio > 0 and 1.5 < memory_ratio < 2.5  # 2x the keyframes
