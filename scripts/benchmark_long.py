@@ -114,8 +114,8 @@ def main(argv=None) -> dict:
         for name, _, t, m in rows
     )
     text = (
-        f"Machine: {where}.\n\nCommand: `python scripts/benchmark_long.py"
-        f"{' --out ' + args.out if args.out else ''}` (one run).\n\n"
+        f"Machine: {where}.\n\nCommand: `python scripts/benchmark_long.py "
+        f"{' '.join(sys.argv[1:] if argv is None else argv)}` (one run).\n\n"
         "One set of n keyframes, a SLAM-like random walk at 10 keyframes per "
         "second (about 0.2 rad and 0.3 m apart, no end twists), float64, sampled "
         "at 100 Hz (10 n samples), as `se3jax interpolate` solves one TUM / EuRoC "
