@@ -67,12 +67,16 @@ input (JSON or NPZ, many keyframe sets; docs/cli.md has the details):
         (S,n,4) + translations (S,n,3), optional twist_start (S,6), twist_end (S,6), names (S,)
   Rotation blocks must be orthonormal to {ROTATION_TOL:g} (then projected onto SO(3));
   quaternions must have norm 1 to {QUATERNION_TOL:g} (then normalised).
-output (by suffix of -o):
+trajectory files (one set; docs/cli.md): TUM "t tx ty tz qx qy qz qw" (seconds),
+  EuRoC CSV "t_ns,px,py,pz,qw,qx,qy,qz,..." (nanoseconds), KITTI 12 numbers of [R|p]
+  per line (times from --times FILE); stamps kept exactly, as integer nanoseconds
+output (by suffix of -o, or --output-format):
   .npz  set<i>/times (K,), set<i>/poses (K,4,4), set<i>/twists (K,6), set<i>/name,
         set<i>/energy, and for min-accel set<i>/converged, /iterations, /grad_norm;
         plus names (S,), method, metric
   .csv  {",".join(CSV_COLUMNS)}
         (one row per set and time; quaternion (w, x, y, z), body twist (ω, v))
+  .tum / .txt, .kitti (+ <stem>_times.txt), .csv from a trajectory input: EuRoC
 """
 
 
