@@ -156,8 +156,13 @@ def block_tridiag_cholesky_solve(C: _Blocks, S: _SubBlocks, rhs: _Rhs) -> _Rhs:
 
     _, y_rest = jax.lax.scan(fwd, y0, (C[1:], S, r[1:]))
     y = jnp.concatenate([y0[None], y_rest], axis=0)
+    x = _cholesky_back(C, S, y)
+    return x[..., 0] if vec else x
 
-    # Backward: C_k^T x_k = y_k - S_k^T x_{k+1}.
+
+def _cholesky_back(C: _Blocks, S: _SubBlocks, y: Array) -> Array:
+    """``Lᵀ x = y`` for the block factor ``L`` (diagonal ``C``, sub-diagonal ``S``)."""
+    # C_k^T x_k = y_k - S_k^T x_{k+1}, from the last block up.
     x_last = solve_triangular(C[-1], y[-1], lower=True, trans=1)
 
     def bwd(x_next, xs):
@@ -166,7 +171,26 @@ def block_tridiag_cholesky_solve(C: _Blocks, S: _SubBlocks, rhs: _Rhs) -> _Rhs:
         return x_k, x_k
 
     _, x_rest = jax.lax.scan(bwd, x_last, (C[:-1], S, y[:-1]), reverse=True)
-    x = jnp.concatenate([x_rest, x_last[None]], axis=0)
+    return jnp.concatenate([x_rest, x_last[None]], axis=0)
+
+
+def block_tridiag_cholesky_solve_t(C: _Blocks, S: _SubBlocks, rhs: _Rhs) -> _Rhs:
+    """Solve ``Lᵀ x = rhs`` for the factor ``M = L Lᵀ`` of :func:`block_tridiag_cholesky`.
+
+    The change of variables ``x = L⁻ᵀ z`` whitens ``M``: a quadratic form
+    ``xᵀ M x`` becomes ``|z|²`` (a preconditioner for first-order methods).
+
+    Args:
+        C, S: the factors, ``(N, b, b)`` and ``(N-1, b, b)``.
+        rhs: ``(N, b)`` or ``(N, b, k)``.
+
+    Returns:
+        ``x`` with the shape of ``rhs``.
+    """
+    C, S, rhs = _as_float(C, S, rhs)
+    n, b = _check_blocks(C, S, "C", "S")
+    r, vec = _as_matrix_rhs(rhs, n, b)
+    x = _cholesky_back(C, S, r)
     return x[..., 0] if vec else x
 
 

@@ -10,17 +10,29 @@ banded Gauss–Newton; jaxopt is imported here only, so ``import se3jax`` stays 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import jax
 import jax.numpy as jnp
 import optax
 
-from se3jax._solvers import Problem, _windows, energy
+from se3jax._solvers import Problem, _windows, energy, gn_linearize
 
-__all__ = ["solve_external"]
+__all__ = ["REFRESH", "solve_external"]
+
+#: L-BFGS iterations between refreshes of its banded preconditioner.
+REFRESH = 20
 
 
 def solve_external(
-    p: Problem, state0, num_nodes: int, max_iters, tol, solver: str, history_len: int
+    p: Problem,
+    state0,
+    num_nodes: int,
+    max_iters,
+    tol,
+    solver: str,
+    history_len: int,
+    threshold: Callable,
 ):
     """Minimise with optax L-BFGS or jaxopt Levenberg–Marquardt.
 
@@ -29,10 +41,12 @@ def solve_external(
         state0: warm-start state.
         num_nodes: number of nodes (static).
         max_iters: iteration cap (a traced integer is fine).
-        tol: relative tolerance: stop when ``|∇J| ≤ max(tol, √(32 eps)) ·
-            |∇J(warm start)|``.
+        tol: jaxopt-lm's relative tolerance: stop when ``|∇J| ≤ max(tol,
+            √(32 eps)) · |∇J(warm start)|``.
         solver: ``"lbfgs"`` or ``"jaxopt-lm"``.
         history_len: length of the (NaN) ``energy_history`` (static).
+        threshold: ``threshold(E0) -> thr``, the banded solvers' stopping
+            threshold, which L-BFGS applies to its whitened gradient.
 
     Returns:
         ``(state, info)``.
@@ -60,32 +74,7 @@ def solve_external(
     gtol = rtol * jnp.sqrt(jnp.sum(g0 * g0))
 
     if solver == "lbfgs":
-        opt = optax.lbfgs()
-        vg = optax.value_and_grad_from_state(f)
-
-        def body(c):
-            z, st, it, _ = c
-            v, g = vg(z, state=st)
-            gn = jnp.sqrt(jnp.sum(g * g))
-            # The test is made where the state is returned: stop before the
-            # update once |g| passes, so ``converged`` describes the answer.
-            done = gn <= gtol
-            upd, st1 = opt.update(g, st, z, value=v, grad=g, value_fn=f)
-            z1 = optax.apply_updates(z, upd) * valid
-            z, st = jax.tree.map(lambda a, b: jnp.where(done, a, b), (z, st), (z1, st1))
-            return z, st, it + (~done).astype(it.dtype), gn
-
-        def cond(c):
-            _, _, it, gn = c
-            return (it < max_iters) & ~(gn <= gtol)
-
-        init = (
-            z0,
-            opt.init(z0),
-            jnp.asarray(0, jnp.int32),
-            jnp.asarray(jnp.inf, z0.dtype),
-        )
-        z, _, it, _ = jax.lax.while_loop(cond, body, init)
+        return _lbfgs(p, state0, num_nodes, max_iters, threshold, history_len)
     else:
         import jaxopt
 
@@ -157,4 +146,90 @@ def solve_external(
         "decrement": jnp.asarray(jnp.nan, z.dtype),
         "stalled": jnp.asarray(False),
         "energy_history": jnp.full((history_len,), jnp.nan, z.dtype),
+    }
+
+
+def _lbfgs(p: Problem, state0, num_nodes: int, max_iters, threshold, history_len):
+    """optax L-BFGS, preconditioned by the banded Gauss–Newton matrix.
+
+    With ``JᵀJ = L Lᵀ`` at a base point (one banded Cholesky), L-BFGS works on
+    ``z = Lᵀ x``, ``x`` the tangent coordinates around the base: the energy's
+    Hessian in ``z`` is close to the identity whatever the mesh, where in ``x``
+    its condition grows like m⁴. Every :data:`REFRESH` iterations the base
+    moves to the current point and the factor is recomputed there (L-BFGS
+    restarts with it), so a Hessian that changes along the way stays whitened.
+    It stops when ``|∇_z J|²``, at the base the Gauss–Newton decrement
+    ``gᵀ(JᵀJ)⁻¹g``, is below the banded solvers' threshold.
+    """
+    dtype = jax.tree.leaves(p.h)[0].dtype
+    eps = jnp.finfo(dtype).eps
+    m = p.mask.astype(dtype)
+    thr = threshold(energy(p, state0))
+    opt = optax.lbfgs()
+
+    def whitened(base):
+        fac = gn_linearize(p, base, num_nodes).operator.damped(100 * eps).cholesky()
+
+        def to_x(z):
+            # Fixed variables: identity rows of JᵀJ, so x = z there, kept at 0.
+            return jnp.where(fac.ok, fac.solve_t(z * m), z) * m
+
+        return lambda z: energy(p, p.scheme.retract(base, to_x(z))), to_x
+
+    def run(base, budget):
+        """L-BFGS around ``base`` for at most ``budget`` iterations."""
+        f, to_x = whitened(base)
+        vg = optax.value_and_grad_from_state(f)
+
+        def body(c):
+            z, st, it, _ = c
+            v, g = vg(z, state=st)
+            dec = jnp.sum(g * g)
+            # Tested where the state is returned: stop before the update.
+            done = dec <= thr
+            upd, st1 = opt.update(g, st, z, value=v, grad=g, value_fn=f)
+            z1 = optax.apply_updates(z, upd) * m
+            z, st = jax.tree.map(lambda a, b: jnp.where(done, a, b), (z, st), (z1, st1))
+            return z, st, it + (~done).astype(it.dtype), dec
+
+        def cond(c):
+            _, _, it, dec = c
+            return (it < budget) & ~(dec <= thr) & ~jnp.isnan(dec)
+
+        z0 = jnp.zeros(m.shape, dtype)
+        init = (
+            z0,
+            opt.init(z0),
+            jnp.asarray(0, jnp.int32),
+            jnp.asarray(jnp.inf, dtype),
+        )
+        z, _, it, dec = jax.lax.while_loop(cond, body, init)
+        return p.scheme.retract(base, to_x(z)), it, dec
+
+    def outer(c):
+        base, it, _ = c
+        budget = jnp.minimum(REFRESH, max_iters - it)
+        base, k, dec = run(base, budget)
+        return base, it + k, dec
+
+    def outer_cond(c):
+        _, it, dec = c
+        return (it < max_iters) & ~(dec <= thr) & ~jnp.isnan(dec)
+
+    state, it, dec = jax.lax.while_loop(
+        outer_cond,
+        outer,
+        (state0, jnp.asarray(0, jnp.int32), jnp.asarray(jnp.inf, dtype)),
+    )
+    g = jax.grad(lambda x: energy(p, p.scheme.retract(state, x)))(
+        jnp.zeros(m.shape, dtype)
+    )
+    return state, {
+        "iterations": it,
+        "converged": (dec <= thr) & jnp.isfinite(dec),
+        "energy": energy(p, state),
+        "grad_norm": jnp.sqrt(jnp.sum((g * m) ** 2)),
+        "decrement": dec,
+        "stalled": jnp.asarray(False),
+        "energy_history": jnp.full((history_len,), jnp.nan, dtype),
     }

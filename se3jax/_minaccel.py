@@ -156,7 +156,7 @@ def solve_and_certify(
         from se3jax._external import solve_external
 
         state, info = solve_external(
-            p, state0, num_nodes, max_iters, tol, solver, history_len
+            p, state0, num_nodes, max_iters, tol, solver, history_len, threshold
         )
         info["warm_start_energy"] = energy(p, state0)
         info["energy"] = energy(p, state)

@@ -32,10 +32,13 @@ class Factorisation(eqx.Module):
 
     ``ok`` is False where the factorisation broke down (a Cholesky of a matrix
     that is not numerically positive definite); ``solve`` then returns garbage.
+    For a Cholesky factorisation ``M = L Lᵀ``, ``solve_t`` maps ``z`` to
+    ``L⁻ᵀ z`` (None otherwise).
     """
 
     solve: Callable[[Array], Array] = eqx.field(static=True)
     ok: Bool[Array, ""]
+    solve_t: Callable[[Array], Array] | None = eqx.field(static=True, default=None)
 
 
 class BandedOperator(eqx.Module):
@@ -132,7 +135,9 @@ class BandedOperator(eqx.Module):
         D, L, pack, unpack, _ = self._tridiagonal()
         C, S, ok = bd.block_tridiag_cholesky(D, L)
         return Factorisation(
-            lambda r: unpack(bd.block_tridiag_cholesky_solve(C, S, pack(r))), ok
+            lambda r: unpack(bd.block_tridiag_cholesky_solve(C, S, pack(r))),
+            ok,
+            lambda z: unpack(bd.block_tridiag_cholesky_solve_t(C, S, pack(z))),
         )
 
     def solve(self, rhs: Float[Array, "N b"]) -> tuple[Array, Bool[Array, ""]]:

@@ -123,6 +123,20 @@ def test_every_solver_reaches_the_same_optimum():
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("m", [16, 64])
+def test_preconditioned_lbfgs_reaches_the_default_optimum_on_fine_meshes(m):
+    # Whitened by the banded JᵀJ, L-BFGS needs few iterations whatever m
+    # (unpreconditioned, the energy's condition grows like m⁴).
+    kf = random_keyframes(0, n=5)
+    ts = np.linspace(kf.times[0], kf.times[-1], 101)
+    ref = sj.min_accel(kf, samples_per_segment=m)
+    tr = sj.min_accel(kf, samples_per_segment=m, solver="lbfgs")
+    assert bool(tr.info["converged"]) and int(tr.info["iterations"]) <= 150
+    np.testing.assert_allclose(tr.pose(ts), ref.pose(ts), atol=1e-7)
+    assert float(tr.info["energy"]) <= float(ref.info["energy"]) * (1 + 1e-12)
+
+
+@pytest.mark.slow
 def test_jaxopt_lm_runs_in_float32_under_x64():
     # jaxopt's LM update promotes a float32 state to float64 when x64 is on
     # (the suite runs with it); se3jax casts the loop carry back.
