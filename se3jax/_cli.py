@@ -492,8 +492,9 @@ def _sample_times(
             stamps.append(origin + np.round(t * 1e9).astype(np.int64))
             continue
         stamps.append(ns)
-        # Local seconds from the exact difference (exact below 2⁵³ ns ≈ 104 days).
-        local.append(np.clip((ns - origin).astype(np.float64) * 1e-9, t0, t1))
+        # Local seconds from the exact difference (exact below 2⁵³ ns ≈ 104 days;
+        # a correctly rounded division, so 250000000 ns is 0.25 s exactly).
+        local.append(np.clip((ns - origin).astype(np.float64) / 1e9, t0, t1))
     return _Samples(local, stamps)
 
 
@@ -506,7 +507,7 @@ def _read_input(path: str, plan: _Plan, notes: list[str]):
         notes.append(tf.adjustment_note)
     origin = int(tf.stamps[0])
     # Local float64 seconds from the exact integer differences.
-    times = (tf.stamps - origin).astype(np.float64) * 1e-9
+    times = (tf.stamps - origin).astype(np.float64) / 1e9
     name = Path(path).stem or "trajectory"
     return [KeyframeSet(0, name, times, tf.poses)], origin
 
@@ -528,7 +529,7 @@ def _write(plan: _Plan, args, temps, results, samples: _Samples, origin: int) ->
     if origin:
         # Trajectory input to NPZ/CSV: times in the file's own time base.
         for r in results:
-            r.times = samples.stamps[r.index].astype(np.float64) * 1e-9
+            r.times = samples.stamps[r.index].astype(np.float64) / 1e9
     if fmt == "csv":
         write_csv(temps[0], results)
     else:
