@@ -424,12 +424,13 @@ def _metric(choice: str | None):
     return sj.LeftInvariant(W)
 
 
+@dataclass(frozen=True)
 class _Samples:
-    """Where each set is sampled: local float64 times and, for trajectory
-    files, the exact stamps in integer nanoseconds."""
+    """Where each set is sampled: local float64 times, and the same instants
+    as exact stamps in integer nanoseconds (what trajectory files write)."""
 
-    def __init__(self, local: list[np.ndarray], stamps: list[np.ndarray]):
-        self.local, self.stamps = local, stamps
+    local: list[np.ndarray]
+    stamps: list[np.ndarray]
 
 
 def _ns(seconds: Decimal) -> int:
@@ -512,7 +513,7 @@ def _read_input(path: str, plan: _Plan, notes: list[str]):
     return [KeyframeSet(0, name, times, tf.poses)], origin
 
 
-def _write(plan: _Plan, args, temps, results, samples: _Samples, origin: int) -> None:
+def _write(plan: _Plan, args, temps, results, samples: _Samples) -> None:
     """Write the results in the output format (trajectory files: exact stamps)."""
     fmt = plan.output_format
     if fmt in FORMATS:
@@ -526,7 +527,7 @@ def _write(plan: _Plan, args, temps, results, samples: _Samples, origin: int) ->
             times_path=temps[1] if fmt == "kitti" else None,
         )
         return
-    if origin:
+    if plan.input_format in FORMATS:
         # Trajectory input to NPZ/CSV: times in the file's own time base.
         for r in results:
             r.times = samples.stamps[r.index].astype(np.float64) / 1e9
@@ -599,7 +600,7 @@ def _interpolate(args: argparse.Namespace, ip: argparse.ArgumentParser) -> int:
         if args.plot:
             targets.append(args.plot)
         with atomic_outputs(*targets) as temps:
-            _write(plan, args, temps, results, samples, origin)
+            _write(plan, args, temps, results, samples)
             if args.plot:
                 from se3jax._cli_plot import plot_sets
 
