@@ -1,11 +1,15 @@
 """Off-the-shelf optimisers on the same discrete energy: optax L-BFGS, jaxopt LM.
 
-Both work on a flat vector of the free variables, as tangent coordinates
-around the warm start (``g = g₀ exp(δ)``, ``V = V₀ + dV``): the way a JAX user
-would pose the problem by hand. ``"jaxopt-lm"`` builds the dense Jacobian of the
-residual by forward mode (no banded structure) and solves LM's damped normal
-equations by a dense Cholesky factorisation: the point of comparison for the
-banded Gauss–Newton; jaxopt is imported here only, so ``import se3jax`` stays quiet.
+``"lbfgs"`` is optax's L-BFGS (and its zoom line search) preconditioned by the
+banded Gauss–Newton matrix: it iterates on whitened tangent coordinates
+``z = Lᵀx``, ``JᵀJ = L Lᵀ`` at a base point refreshed every :data:`REFRESH`
+iterations. ``"jaxopt-lm"`` works on a flat vector of the free variables, as
+tangent coordinates around the warm start (``g = g₀ exp(δ)``, ``V = V₀ + dV``),
+the way a JAX user would pose the problem by hand: it builds the dense Jacobian
+of the residual by forward mode (no banded structure) and solves LM's damped
+normal equations by a dense Cholesky factorisation, the point of comparison for
+the banded Gauss–Newton; jaxopt is imported here only, so ``import se3jax``
+stays quiet.
 """
 
 from __future__ import annotations
@@ -51,6 +55,10 @@ def solve_external(
     Returns:
         ``(state, info)``.
     """
+    if solver == "lbfgs":
+        return _lbfgs(p, state0, num_nodes, max_iters, threshold, history_len)
+    import jaxopt
+
     b = p.scheme.nvar
     mask = p.mask.reshape(-1)
     free = jnp.flatnonzero(mask, size=mask.shape[0], fill_value=mask.shape[0])
@@ -73,67 +81,62 @@ def solve_external(
     rtol = jnp.maximum(tol, jnp.sqrt(32 * jnp.finfo(z0.dtype).eps))
     gtol = rtol * jnp.sqrt(jnp.sum(g0 * g0))
 
-    if solver == "lbfgs":
-        return _lbfgs(p, state0, num_nodes, max_iters, threshold, history_len)
-    else:
-        import jaxopt
-
-        def residual(z):
-            # Under x64 jaxopt hands back float64 trial points for a float32
-            # problem (its damping identity is float64): evaluate in z0's dtype.
-            z = z.astype(z0.dtype)
-            st = to_state(z)
-            local = _windows(p, st)
-            r = jax.vmap(
-                lambda loc, h: p.scheme.element_residual(loc, h, p.metric, p.U)
-            )(local, p.h)
-            # The padded slots as residuals of their own: unit Jacobian columns
-            # rather than zero ones, whose damped normal-equation block μI goes
-            # singular when μ underflows. They stay 0 (``z1 * valid``).
-            return jnp.concatenate([r.reshape(-1), jnp.where(valid, 0, z)])
-
-        # materialize_jac: the dense Jacobian (forward mode) and a Cholesky
-        # solve of the damped normal equations, the dense baseline. jaxopt's
-        # default is matrix-free CG on JᵀJ products instead.
-        lm = jaxopt.LevenbergMarquardt(
-            residual,
-            maxiter=1,  # unused: the loop below calls ``update`` itself
-            tol=1e-300,
-            xtol=0.0,
-            gtol=0.0,
-            jit=True,
-            materialize_jac=True,
-            solver="cholesky",
+    def residual(z):
+        # Under x64 jaxopt hands back float64 trial points for a float32
+        # problem (its damping identity is float64): evaluate in z0's dtype.
+        z = z.astype(z0.dtype)
+        st = to_state(z)
+        local = _windows(p, st)
+        r = jax.vmap(lambda loc, h: p.scheme.element_residual(loc, h, p.metric, p.U))(
+            local, p.h
         )
-        # jaxopt starts increase_factor as the Python int 2; a float keeps it
-        # from an integer carry (int32 without x64 overflows at its 2³¹ cap).
-        st = lm.init_state(z0)._replace(increase_factor=jnp.asarray(2.0, z0.dtype))
+        # The padded slots as residuals of their own: unit Jacobian columns
+        # rather than zero ones, whose damped normal-equation block μI goes
+        # singular when μ underflows. They stay 0 (``z1 * valid``).
+        return jnp.concatenate([r.reshape(-1), jnp.where(valid, 0, z)])
 
-        # jaxopt's own stopping tests are absolute; ours (relative gradient) is
-        # applied through a custom loop over its update so both solvers stop alike.
+    # materialize_jac: the dense Jacobian (forward mode) and a Cholesky
+    # solve of the damped normal equations, the dense baseline. jaxopt's
+    # default is matrix-free CG on JᵀJ products instead.
+    lm = jaxopt.LevenbergMarquardt(
+        residual,
+        maxiter=1,  # unused: the loop below calls ``update`` itself
+        tol=1e-300,
+        xtol=0.0,
+        gtol=0.0,
+        jit=True,
+        materialize_jac=True,
+        solver="cholesky",
+    )
+    # jaxopt starts increase_factor as the Python int 2; a float keeps it
+    # from an integer carry (int32 without x64 overflows at its 2³¹ cap).
+    st = lm.init_state(z0)._replace(increase_factor=jnp.asarray(2.0, z0.dtype))
 
-        def body(c):
-            z, s, it, _ = c
-            gn = jnp.sqrt(jnp.sum(jax.grad(f)(z) ** 2))
-            done = gn <= gtol  # tested at the state returned, as for L-BFGS
-            z1, s1 = lm.update(z, s)
-            # Under x64 jaxopt's update turns a float32 state into float64
-            # (float64 constants); the loop carry must keep its dtypes. Its
-            # linear solve stays float64 (mixed precision), its residuals not.
-            z1, s1 = jax.tree.map(
-                lambda a, b: jnp.asarray(a, jnp.result_type(b)), (z1, s1), (z, s)
-            )
-            z1 = z1 * valid
-            z, s = jax.tree.map(lambda a, b: jnp.where(done, a, b), (z, s), (z1, s1))
-            return z, s, it + (~done).astype(it.dtype), gn
+    # jaxopt's own stopping tests are absolute; ours (relative gradient) is
+    # applied through a custom loop over its update so both solvers stop alike.
 
-        def cond(c):
-            _, _, it, gn = c
-            # A NaN state cannot recover: stop rather than run to the cap.
-            return (it < max_iters) & ~(gn <= gtol) & ~jnp.isnan(gn)
+    def body(c):
+        z, s, it, _ = c
+        gn = jnp.sqrt(jnp.sum(jax.grad(f)(z) ** 2))
+        done = gn <= gtol  # tested at the state returned, as for L-BFGS
+        z1, s1 = lm.update(z, s)
+        # Under x64 jaxopt's update turns a float32 state into float64
+        # (float64 constants); the loop carry must keep its dtypes. Its
+        # linear solve stays float64 (mixed precision), its residuals not.
+        z1, s1 = jax.tree.map(
+            lambda a, b: jnp.asarray(a, jnp.result_type(b)), (z1, s1), (z, s)
+        )
+        z1 = z1 * valid
+        z, s = jax.tree.map(lambda a, b: jnp.where(done, a, b), (z, s), (z1, s1))
+        return z, s, it + (~done).astype(it.dtype), gn
 
-        init = (z0, st, jnp.asarray(0, jnp.int32), jnp.asarray(jnp.inf, z0.dtype))
-        z, _, it, _ = jax.lax.while_loop(cond, body, init)
+    def cond(c):
+        _, _, it, gn = c
+        # A NaN state cannot recover: stop rather than run to the cap.
+        return (it < max_iters) & ~(gn <= gtol) & ~jnp.isnan(gn)
+
+    init = (z0, st, jnp.asarray(0, jnp.int32), jnp.asarray(jnp.inf, z0.dtype))
+    z, _, it, _ = jax.lax.while_loop(cond, body, init)
 
     g = jax.grad(f)(z)
     gnorm = jnp.sqrt(jnp.sum(g * g))
