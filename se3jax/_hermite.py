@@ -14,7 +14,8 @@ pose there): its squared norm is the energy density, and rotating it into
 world-aligned axes keeps ``JᵀJ`` from over-counting rotational curvature
 (body-axis residuals make Gauss–Newton converge linearly at rate ≈ 0.9).
 
-Node variables (12 per node): ``(δ, dV)`` with ``g ← g exp(δ)``, ``V ← V + dV``.
+Node variables (12 per node): ``(δ, dV)`` with ``g ← g exp(δ)``, ``V ← V + dV``
+(to first order: the solvers' step also transports V, see ``retract``).
 """
 
 from __future__ import annotations
@@ -28,7 +29,14 @@ from jaxtyping import Array, Float
 
 from se3jax._expmap import hermite_coeffs
 from se3jax._metrics import Klein, Metric, ParkBrockett
-from se3jax._phi import dexp_inv_apply, rotate, so3_exp_apply, twist_and_rate
+from se3jax._phi import (
+    cross,
+    dexp_apply,
+    dexp_inv_apply,
+    rotate,
+    so3_exp_apply,
+    twist_and_rate,
+)
 from se3jax._pointjac import point_jacobian
 from se3jax._ragged import num_valid
 from se3jax._se3 import exp, inverse, log
@@ -45,6 +53,10 @@ __all__ = ["HermiteScheme"]
 # terms, and with 12 residuals per step, as many as a node's free variables,
 # the discrete minimum drops below the true one (three give 18 residuals).
 QUAD_POINTS = 3
+
+
+def _t(R):
+    return jnp.swapaxes(R, -1, -2)
 
 
 class HermiteData(NamedTuple):
@@ -149,17 +161,37 @@ class HermiteScheme:
     # -- state ---------------------------------------------------------------
     @staticmethod
     def retract(state, x):
+        """The step: ``g exp(δ)`` and ``Ad_{exp(−δ)}V + Φ(δ)(dV + ad_δ V)``.
+
+        To first order ``V + dV`` (:meth:`retract_local`, the chart the
+        derivatives are taken in); beyond it, the body twist of the motion
+        ``g(t) exp(δ(t))`` whenever ``dV = δ̇ − ad_δ V``: a smooth step keeps
+        poses and twists consistent, whose mismatch the acceleration would
+        amplify by ``1/h`` (on fine meshes, long steps then fail).
+        """
         g, V = state
-        return g @ exp(x[:, :6]), V + x[:, 6:]
+        delta, dV = x[:, :6], x[:, 6:]
+        T = exp(delta)
+        R, p = T[:, :3, :3], T[:, :3, 3]
+        w, v = V[:, :3], V[:, 3:]
+        a, b = delta[:, :3], delta[:, 3:]
+        moved = jnp.concatenate(  # Ad_{exp(−δ)} V
+            [rotate(_t(R), w), rotate(_t(R), v - cross(p, w))], -1
+        )
+        ad = jnp.concatenate([cross(a, w), cross(a, v) + cross(b, w)], -1)
+        return g @ T, moved + dexp_apply(delta, dV + ad)
+
+    @staticmethod
+    def retract_local(state, x):
+        """The chart of the element derivatives: ``g exp(δ)``, ``V + dV``."""
+        g, V = state
+        return g @ exp(x[..., :6]), V + x[..., 6:]
 
     @staticmethod
     def windows(state):
         """Per-element local states: ((g_k, V_k), (g_{k+1}, V_{k+1}))."""
         g, V = state
         return jnp.stack([g[:-1], g[1:]], 1), jnp.stack([V[:-1], V[1:]], 1)
-
-    # A window of nodes retracts like the whole state.
-    retract_local = retract
 
     # -- one element ---------------------------------------------------------
     def _polys(self, delta, V0, m1, h):

@@ -9,7 +9,8 @@ per node a rotation ``R_k`` and a body angular velocity ``ω_k``; on each step
 ``ξ(0) = 0``, ``ξ̇(0) = ω_k``, ``ξ(h) = Δ = log(R_kᵀR_{k+1})``,
 ``ξ̇(h) = J_r(Δ)⁻¹ω_{k+1}``; 3-point Gauss–Legendre quadrature.
 
-Node variables (6 per node): ``(δ, dω)`` with ``R ← R exp(δ)``, ``ω ← ω + dω``.
+Node variables (6 per node): ``(δ, dω)`` with ``R ← R exp(δ)``, ``ω ← ω + dω``
+(to first order: the solvers' step also transports ω, see ``retract``).
 The Gauss–Newton residual at a point is ``√(w h) R Lᵀ A_ω`` (``J = L Lᵀ``,
 R the rotation there: world-aligned axes, as for SE(3)).
 """
@@ -109,10 +110,25 @@ class SO3HermiteScheme:
     # -- state ---------------------------------------------------------------
     @staticmethod
     def retract(state, x):
-        R, w = state
-        return R @ so3_exp(x[:, :3]), w + x[:, 3:]
+        """The step: ``R exp(δ)`` and ``exp(−δ)ω + J_r(δ)(dω + δ × ω)``.
 
-    retract_local = retract
+        To first order ``ω + dω`` (:meth:`retract_local`, the chart the
+        derivatives are taken in); beyond it, the body velocity of the motion
+        ``R(t) exp(δ(t))`` whenever ``dω = δ̇ − δ × ω``: a smooth step keeps
+        poses and twists consistent, whose mismatch the acceleration would
+        amplify by ``1/h`` (on fine meshes, long steps then fail).
+        """
+        R, w = state
+        d, dw = x[:, :3], x[:, 3:]
+        Rd = so3_exp(d)
+        w_new = jnp.einsum("nji,nj->ni", Rd, w) + jr_apply(d, dw + cross(d, w))
+        return R @ Rd, w_new
+
+    @staticmethod
+    def retract_local(state, x):
+        """The chart of the element derivatives: ``R exp(δ)``, ``ω + dω``."""
+        R, w = state
+        return R @ so3_exp(x[..., :3]), w + x[..., 3:]
 
     @staticmethod
     def windows(state):

@@ -237,9 +237,10 @@ class _BacktrackingDescent(eqx.Module):
     linearisation is the next iteration's, so a step accepted at full length
     costs one evaluation. The first step evaluates the warm start itself. A
     rejected trial halves the length (Armijo on the merit, and a strict
-    decrease, so that a trial too short to change the merit is no step); after
-    ``_MAX_TRIALS`` the secant pairs (if any) are dropped and the plain step
-    retried, then the run counts as stalled. Once the decrement at x passes
+    decrease, so that a trial too short to change the merit is no step); a
+    step corrected by secant pairs is not shortened: if rejected, the pairs
+    are dropped and the plain step is tried instead. After ``_MAX_TRIALS``
+    trials of the plain step the run counts as stalled. Once the decrement at x passes
     the threshold, one more step evaluates the full step from x and takes it
     if it does not raise the merit (the polishing step), and the loop ends.
 
@@ -337,18 +338,23 @@ class _BacktrackingDescent(eqx.Module):
         tl = self.linearize(p, trial, num_nodes)
         vt = self.merit(tl)
         vt = jnp.where(jnp.isfinite(vt), vt, jnp.inf)
+        has_pairs = jnp.any(c.memory.rho > 0)
         armijo = (
             (vt <= c.value + 1e-4 * c.alpha * self.slope(c.value, c.dec))
             & (vt < c.value)
             & c.ok
+            # A corrected step must also earn a quarter of the reduction its
+            # model predicts (the decrement): the secant pairs must help.
+            & (~has_pairs | (c.value - vt >= 0.25 * c.dec))
         )
         polish_ok = c.polish & (vt <= c.value + self.slack(c.value, c.thr, eps)) & c.ok
         search = ~c.first & ~c.polish
         accept = c.first | (search & armijo)  # a new iterate, linearised
-        failed = search & ~armijo & ((c.trials + 1 >= _MAX_TRIALS) | ~c.ok)
-        has_pairs = jnp.any(c.memory.rho > 0)
-        reset = failed & has_pairs  # retry the plain step from x
-        stalled = failed & ~has_pairs
+        # A corrected step is taken at full length or not at all: if it is
+        # rejected, the pairs are dropped and the plain step is tried from x.
+        reset = search & ~armijo & has_pairs
+        failed = search & ~armijo & ~has_pairs & ((c.trials + 1 >= _MAX_TRIALS) | ~c.ok)
+        stalled = failed
 
         it = c.it + (accept & ~c.first)
         thr = jnp.where(c.first, threshold(tl.energy), c.thr)
@@ -364,7 +370,7 @@ class _BacktrackingDescent(eqx.Module):
         )
         converged = accept & (dec <= thr) & jnp.isfinite(dec) & jnp.isfinite(lin.energy)
         y = jax.tree.map(lambda u, v: jnp.where(accept | polish_ok, u, v), trial, y)
-        shorten = search & ~armijo & ~failed
+        shorten = search & ~armijo & ~failed & ~reset
         capped = accept & ~converged & (it >= max_iters)
         return y, SolverState(
             lin=lin,
@@ -405,11 +411,14 @@ class GaussNewton(_BacktrackingDescent):
     last ``memory`` accepted (step, gradient change) pairs of positive
     curvature, never the first step's: close to plain Gauss–Newton where
     ``JᵀJ`` models the Hessian well, much faster where the residual's own
-    curvature cancels part of it. If a corrected step finds no sufficient
-    decrease, the pairs are dropped and the plain step is tried from the same
-    point before the run counts as stalled. Every step taken decreases the
-    energy (the polishing step at convergence may add rounding). The merit is
-    the energy; the stopping quantity the decrement ``gᵀH̃⁻¹g``.
+    curvature cancels or adds to it. A corrected step is taken at full length
+    and only if it gains a quarter of its predicted reduction; otherwise the
+    pairs are dropped and the plain step is tried from the same point (with
+    backtracking) before the run can count as stalled. Every step taken
+    decreases the energy (the polishing step at convergence may add
+    rounding). The merit is the energy; the stopping quantity the decrement
+    ``gᵀH̃⁻¹g``, which is also the reduction the model predicts for the full
+    step.
     """
 
     memory: int = eqx.field(static=True, default=5)
