@@ -14,12 +14,14 @@ from se3jax._keyframes import Keyframes
 from se3jax._metrics import Klein, LeftInvariant, Metric, ParkBrockett, ProductMetric
 from se3jax._minaccel import min_accel
 from se3jax._ragged import stack, unstack
+from se3jax._results import RESULTS
 from se3jax._trajectory import Trajectory
 from se3jax._validate import describe_fault
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "RESULTS",
     "Keyframes",
     "Klein",
     "LeftInvariant",

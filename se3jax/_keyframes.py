@@ -2,14 +2,20 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 from jaxtyping import Array, Bool, Float
 
 from se3jax._checks import is_concrete
 from se3jax._interop import as_matrix
+
+if TYPE_CHECKING:
+    import jaxlie
 
 __all__ = ["Keyframes"]
 
@@ -99,11 +105,11 @@ class Keyframes(eqx.Module):
 
     def __init__(
         self,
-        poses,
-        times,
-        twist_start=None,
-        twist_end=None,
-        valid=None,
+        poses: ArrayLike | jaxlie.SE3,
+        times: ArrayLike,
+        twist_start: ArrayLike | None = None,
+        twist_end: ArrayLike | None = None,
+        valid: ArrayLike | None = None,
         *,
         project: bool = False,
         checks: str = "raise",

@@ -26,6 +26,7 @@ from se3jax._implicit import element_terms, implicit_solution, structured
 from se3jax._keyframes import Keyframes
 from se3jax._metrics import Klein, LeftInvariant, Metric, ParkBrockett
 from se3jax._operator import BandedOperator
+from se3jax._results import RESULTS
 from se3jax._solvers import (
     GaussNewton,
     Newton,
@@ -35,6 +36,7 @@ from se3jax._solvers import (
     iterative_solve,
     newton_linearize,
 )
+from se3jax._trajectory import Trajectory
 from se3jax._validate import guard, with_status
 
 __all__ = ["SOLVERS", "min_accel"]
@@ -302,7 +304,8 @@ def min_accel(
     checks: str = "raise",
     batch_chunk: int | None = None,
     decouple: bool | None = None,
-):
+    throw: bool = False,
+) -> Trajectory:
     """Minimum-acceleration motion through keyframes (Žefran & Kumar §4).
 
     Minimises ``∫ ⟨A, A⟩_W dt``, ``A = V̇ − W⁻¹ ad_Vᵀ W V`` the covariant
@@ -365,9 +368,17 @@ def min_accel(
             minimiser of a strictly convex quadratic), with ``energy``,
             ``warm_start_energy`` and ``energy_history`` including the
             position's exact share.
+        throw: raise at run time (``equinox.error_if``, also under ``jit`` and
+            ``vmap``) with the result's message unless the solve succeeded
+            (static; default False: read ``traj.result`` instead).
 
     Returns:
-        a :class:`Trajectory` through every keyframe and every solved node, with
+        a :class:`Trajectory` through every keyframe and every solved node.
+        ``traj.result`` (a :class:`RESULTS` member, code in ``info["result"]``)
+        says how it ended: ``successful``, ``max_steps_reached``, ``stalled``,
+        ``bad_input`` (``checks="status"``) or ``not_a_minimum`` (a definite
+        metric whose certified Hessian is not positive definite; a Klein
+        saddle is the answer asked for, not a fault). Its
         ``info``: ``iterations``, ``converged`` (the stopping test really passed),
         ``energy`` (discrete), ``grad_norm``, ``stalled``, ``energy_history``
         (the energy at each accepted Gauss–Newton / Newton iterate, NaN-padded to
@@ -472,4 +483,9 @@ def min_accel(
         batch_chunk=None if batch_chunk is None else int(batch_chunk),
         **kw,
     )
-    return with_status(traj, status)
+    minimum = not (isinstance(metric, Klein) or metric.definite is False)
+    traj = with_status(traj, status, minimum=minimum)
+    if throw:
+        result = traj.result
+        traj = result.error_if(traj, result != RESULTS.successful)
+    return traj

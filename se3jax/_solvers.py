@@ -31,6 +31,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
 from se3jax._operator import BandedOperator
+from se3jax._results import RESULTS
 
 __all__ = [
     "RESULTS",
@@ -56,17 +57,6 @@ class Problem(NamedTuple):
     h: object  # per-element data (leading axis E): step lengths, weights, ...
     mask: Bool[Array, "Nn b"]  # True where a variable is free
     U: Float[Array, "6 6"] | None  # W = U Uᵀ (Gauss–Newton only)
-
-
-class RESULTS(eqx.Enumeration):
-    """How an iterative solve ended."""
-
-    successful = ""
-    max_steps_reached = "The iteration cap was reached before the stopping test passed."
-    stalled = (
-        "No trial along the search direction decreased the merit (the line search "
-        "failed): the point is as close to a solution as the solver can get."
-    )
 
 
 class Linearisation(eqx.Module):

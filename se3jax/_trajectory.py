@@ -25,9 +25,11 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
+from se3jax._checks import is_concrete
 from se3jax._compile import entry_jit
 from se3jax._metrics import Metric
 from se3jax._phi import cross, dexp_apply, twist_and_rate
+from se3jax._results import RESULTS, result_item
 from se3jax._se3 import exp
 
 __all__ = ["Trajectory"]
@@ -40,8 +42,9 @@ class Trajectory(eqx.Module):
         knots: ``(K+1,)`` (K1 = K + 1) increasing piece boundaries (keyframe times or finer).
         bases: ``(K, 4, 4)`` base pose of each piece.
         coeffs: ``(K, 4, 6)`` cubic coefficients ``c₀..c₃`` of each piece.
-        info: a dict of solver diagnostics (arrays), e.g. ``iterations``,
-            ``converged``; empty for closed-form methods.
+        info: a dict of diagnostics (arrays): ``result`` (the code of
+            :attr:`result`) for every method, and the solver's statistics
+            (``iterations``, ``converged``, ...) for iterative ones.
         method: the name of the method that produced it (static).
         num_pieces: number of valid pieces (a scalar int array), or None for
             all K. Set for members of a ragged batch (:func:`se3jax.stack`): the
@@ -136,6 +139,32 @@ class Trajectory(eqx.Module):
                 jnp.arange(h.shape[0])[:, None] < self.num_pieces, density, 0
             )
         return jnp.sum(0.5 * h * w * density)
+
+    @property
+    def result(self) -> RESULTS:
+        """How the call ended: a :class:`~se3jax.RESULTS` member (batched like ``info``).
+
+        From ``info["result"]``; ``RESULTS.successful`` for a trajectory
+        built by hand. Compare with ``==`` (``traj.result ==
+        sj.RESULTS.successful`` is a boolean array under ``vmap``).
+        """
+        return result_item(self.info.get("result", 0))
+
+    @property
+    def message(self) -> str:
+        """The sentence for :attr:`result` (empty on success); one concrete trajectory.
+
+        Raises:
+            ValueError: for a batch of trajectories or under a trace (use
+                :attr:`result` there).
+        """
+        code = self.info.get("result", 0)
+        if not is_concrete(code) or np.ndim(code) != 0:
+            raise ValueError(
+                "Trajectory.message: one concrete trajectory only; for a batch or "
+                "under jit compare Trajectory.result with sj.RESULTS members"
+            )
+        return RESULTS[result_item(code)]
 
     @property
     def t0(self) -> Float[Array, ""]:

@@ -32,9 +32,11 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 from jaxtyping import Array, Bool
 
 from se3jax._checks import is_concrete
+from se3jax._results import result_code
 
 __all__ = ["CHECKS", "describe_fault", "guard", "tolerance"]
 
@@ -72,7 +74,7 @@ def tolerance(dtype) -> float:
     return float(np.sqrt(np.finfo(dtype).eps))
 
 
-def describe_fault(code) -> str | list:
+def describe_fault(code: ArrayLike) -> str | list:
     """Words for an ``info["input_fault"]`` bit mask (``"ok"`` for 0).
 
     Args:
@@ -384,8 +386,17 @@ def ok_status() -> dict:
     }
 
 
-def with_status(traj, status: dict, extra_fault: Bool[Array, ""] | None = None):
-    """``traj`` with the status merged into its info (``converged`` &= input_ok)."""
+def with_status(
+    traj,
+    status: dict,
+    extra_fault: Bool[Array, ""] | None = None,
+    minimum: bool = False,
+):
+    """``traj`` with the status merged into its info (``converged`` &= input_ok).
+
+    Also sets ``info["result"]``, the :class:`~se3jax._results.RESULTS` code
+    (``minimum``: a certified non-minimum is a fault).
+    """
     status = dict(status)
     if extra_fault is not None:
         status["input_fault"] = status["input_fault"] | jnp.where(
@@ -396,4 +407,5 @@ def with_status(traj, status: dict, extra_fault: Bool[Array, ""] | None = None):
     info.update(status)
     if "converged" in info:
         info["converged"] = info["converged"] & status["input_ok"]
+    info["result"] = result_code(info, minimum)
     return eqx.tree_at(lambda t: t.info, traj, info)

@@ -3,6 +3,7 @@
 import itertools
 
 import numpy as np
+import pytest
 from helpers import hermite_interpolant, paper_keyframes, piece_limits
 from paper import paper_exact_nodes, paper_solve, planar_error
 
@@ -128,3 +129,15 @@ def test_max_iters_one_is_not_converged():
     )
     assert not bool(tr.info["converged"])
     assert int(tr.info["iterations"]) == 1
+    assert bool(tr.result == sj.RESULTS.max_steps_reached)
+    assert "iteration cap" in tr.message
+    # throw=True raises that message (the same compiled solve).
+    with pytest.raises(Exception, match="iteration cap"):
+        sj.min_accel(
+            paper_keyframes(),
+            max_iters=1,
+            samples_per_segment=4,
+            certify=False,
+            decouple=False,
+            throw=True,
+        )

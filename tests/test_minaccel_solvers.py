@@ -21,6 +21,7 @@ def test_klein_stationary_planar_rotation():
     # A saddle, not a minimum (Remark 4.1: the Hessian is indefinite).
     n_pos, n_neg, _ = np.asarray(info["inertia"])
     assert n_neg > 0 and n_pos > 0 and not bool(info["is_minimum"])
+    assert bool(tr.result == sj.RESULTS.successful)  # the saddle asked for
     T = np.asarray(tr.pose(TS))
     th = np.unwrap(np.arctan2(T[:, 1, 0], T[:, 0, 0]))
     np.testing.assert_allclose(th, paper_exact()[0], atol=1e-6)

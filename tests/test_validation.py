@@ -384,6 +384,12 @@ def test_vmap_min_accel_status():
     out = solve(batch)
     np.testing.assert_array_equal(out.info["input_ok"], [True, False, True])
     np.testing.assert_array_equal(out.info["converged"], [True, False, True])
+    np.testing.assert_array_equal(
+        out.result == sj.RESULTS.bad_input, [False, True, False]
+    )
+    np.testing.assert_array_equal(
+        out.result == sj.RESULTS.successful, [True, False, True]
+    )
     assert "not orthonormal" in sj.describe_fault(out.info["input_fault"][1])
     assert int(out.info["input_fault_index"][1]) == 2
     assert np.isfinite(out.coeffs).all() and np.isfinite(out.info["energy"]).all()

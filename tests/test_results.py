@@ -1,0 +1,66 @@
+"""RESULTS: the status enumeration, its code in info, and Trajectory.result."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import se3jax as sj
+from se3jax._results import result_code, result_item
+
+R = sj.RESULTS
+T, F = jnp.asarray(True), jnp.asarray(False)
+
+
+@pytest.mark.parametrize(
+    "info, minimum, expected",
+    [
+        ({}, False, R.successful),  # a closed form, inputs checked eagerly
+        ({"input_ok": F}, False, R.bad_input),
+        ({"converged": T, "stalled": F}, False, R.successful),
+        ({"converged": F, "stalled": F}, False, R.max_steps_reached),
+        ({"converged": F, "stalled": T}, False, R.stalled),
+        ({"converged": T, "is_minimum": F}, True, R.not_a_minimum),
+        # A saddle asked for (Klein): not a fault.
+        ({"converged": T, "is_minimum": F}, False, R.successful),
+        # Bad input comes first: its solve ran on a placeholder.
+        ({"converged": F, "stalled": T, "input_ok": F}, True, R.bad_input),
+        ({"converged": F, "is_minimum": F}, True, R.max_steps_reached),
+    ],
+)
+def test_result_code_precedence(info, minimum, expected):
+    item = result_item(result_code(info, minimum))
+    assert bool(item == expected)
+    assert R[item] == R[expected]
+
+
+def test_batched_results_compare_elementwise():
+    codes = jnp.stack(
+        [
+            result_code({"converged": c, "stalled": s})
+            for c, s in ((T, F), (F, T), (F, F))
+        ]
+    )
+    item = result_item(codes.reshape(3, 1))
+    np.testing.assert_array_equal(item == R.stalled, [[False], [True], [False]])
+    traj = jax.vmap(
+        lambda c: sj.Trajectory(
+            jnp.zeros(2), jnp.zeros((1, 4, 4)), jnp.zeros((1, 4, 6)), {"result": c}
+        )
+    )(codes)
+    np.testing.assert_array_equal(traj.result == R.successful, [True, False, False])
+    with pytest.raises(ValueError, match="one concrete trajectory"):
+        _ = traj.message
+    assert (
+        sj.Trajectory(jnp.zeros(2), jnp.zeros((1, 4, 4)), jnp.zeros((1, 4, 6))).message
+        == ""
+    )
+
+
+def test_every_method_reports_its_result():
+    from helpers import paper_keyframes
+
+    kf = paper_keyframes()
+    for tr in (sj.expmap_spline(kf), sj.geodesic_path(kf)):
+        assert bool(tr.result == R.successful) and tr.message == ""
+        assert tr.info["result"].dtype == jnp.int32
