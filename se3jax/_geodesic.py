@@ -24,6 +24,7 @@ error, ≈ 2e-4 |Δp| θ⁴/S⁵ for a segment that rotates by θ and translates
 from __future__ import annotations
 
 import functools
+import warnings
 
 import jax.numpy as jnp
 
@@ -51,8 +52,9 @@ def geodesic_path(
     kf: Keyframes,
     metric: Metric | None = None,
     *,
-    pieces_per_segment: int = PIECES_PER_SEGMENT,
+    samples_per_segment: int = PIECES_PER_SEGMENT,
     checks: str = "raise",
+    pieces_per_segment: int | None = None,
 ) -> Trajectory:
     """Join consecutive keyframes by geodesics of ``metric`` (paper Figure 1a).
 
@@ -60,7 +62,7 @@ def geodesic_path(
     paper's metric (8), ``diag(αI, βI)`` — on segment i the rotation
     ``Rᵢ exp(s log(RᵢᵀRᵢ₊₁))`` and the position ``pᵢ + s (pᵢ₊₁ − pᵢ)``,
     ``s = (t − tᵢ)/hᵢ`` (the same curve for every α, β > 0). It is stored as
-    ``pieces_per_segment`` cubic Hermite sub-pieces per segment, exact at
+    ``samples_per_segment`` cubic Hermite sub-pieces per segment, exact at
     their ends and fourth-order accurate between them (rotation exact to
     rounding, position error ≈ 2e-4 |Δp| θ⁴/S⁵ for a segment turning by θ:
     ≤ 1.2e-9 |Δp| at S = 16 and θ ≤ π/2).
@@ -81,10 +83,13 @@ def geodesic_path(
         kf: keyframes (one set).
         metric: ``None`` or a ``ParkBrockett`` (Park–Brockett geodesics), or
             ``Klein()`` (screw motions).
-        pieces_per_segment: S, Hermite sub-pieces per keyframe interval for the
-            Park–Brockett path (static int ≥ 1; unused for Klein).
+        samples_per_segment: S, Hermite sub-pieces per keyframe interval for
+            the Park–Brockett path (static int ≥ 1; unused for Klein), the
+            name ``min_accel`` uses for its steps per interval.
         checks: ``"raise"`` (default) or ``"status"``: how bad input values
             are reported, as in :func:`se3jax.min_accel`.
+        pieces_per_segment: the former name of ``samples_per_segment``
+            (deprecated: it warns, and will be removed).
 
     Returns:
         a :class:`Trajectory` (``method`` ``"geodesic"`` for Park–Brockett with
@@ -93,7 +98,7 @@ def geodesic_path(
 
     Raises:
         ValueError: ``kf`` not one keyframe set; ``metric`` not None,
-            ParkBrockett or Klein; ``pieces_per_segment`` not an int ≥ 1; bad
+            ParkBrockett or Klein; ``samples_per_segment`` not an int ≥ 1; bad
             input values (``checks="raise"``).
     """
     if not isinstance(kf, Keyframes):
@@ -115,10 +120,18 @@ def geodesic_path(
             "geodesic_path: metric must be None, a ParkBrockett or Klein(), got "
             f"{type(metric).__name__}"
         )
-    S = pieces_per_segment
+    if pieces_per_segment is not None:
+        warnings.warn(
+            "geodesic_path: pieces_per_segment is deprecated, pass "
+            "samples_per_segment (the same subdivision, min_accel's name)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        samples_per_segment = pieces_per_segment
+    S = samples_per_segment
     if isinstance(S, bool) or not isinstance(S, int) or S < 1:
         raise ValueError(
-            f"geodesic_path: pieces_per_segment must be an int >= 1, got {S!r}"
+            f"geodesic_path: samples_per_segment must be an int >= 1, got {S!r}"
         )
     kf, _, status = guard("geodesic_path", kf, checks=checks)
     if isinstance(metric, Klein):

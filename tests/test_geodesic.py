@@ -102,7 +102,7 @@ def test_accuracy_at_quarter_turns():
         worst = 0.0
         for seed in range(3):
             kf = quarter_turn_keyframes(seed)
-            dp, dR = max_errors(sj.geodesic_path(kf, pieces_per_segment=S), kf)
+            dp, dR = max_errors(sj.geodesic_path(kf, samples_per_segment=S), kf)
             assert dR <= 1e-14
             worst = max(worst, dp)
         errs[S] = worst
@@ -168,7 +168,7 @@ def test_ragged_batch_equals_individual_calls(dtype):
     ts = jnp.linspace(0.0, 1.0, 57, dtype=dtype)
 
     def sample(kf):
-        tr = sj.geodesic_path(kf, pieces_per_segment=8)
+        tr = sj.geodesic_path(kf, samples_per_segment=8)
         t = tr.t0 + (tr.t1 - tr.t0) * ts
         return (
             tr.pose(t),
@@ -236,5 +236,10 @@ def test_argument_errors():
     with pytest.raises(ValueError, match="metric must be None"):
         sj.geodesic_path(kf, "klein")
     for bad in (0, 2.0, True):
-        with pytest.raises(ValueError, match="pieces_per_segment"):
-            sj.geodesic_path(kf, pieces_per_segment=bad)
+        with pytest.raises(ValueError, match="samples_per_segment"):
+            sj.geodesic_path(kf, samples_per_segment=bad)
+    # The former name still works, with a deprecation warning.
+    with pytest.warns(DeprecationWarning, match="pieces_per_segment"):
+        old = sj.geodesic_path(kf, pieces_per_segment=4)
+    new = sj.geodesic_path(kf, samples_per_segment=4)
+    np.testing.assert_array_equal(old.coeffs, new.coeffs)
