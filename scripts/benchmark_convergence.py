@@ -1,7 +1,8 @@
 """Iterations of the default solver against the mesh and the metric.
 
 Usage: python scripts/benchmark_convergence.py [--out BENCHMARKS.md] [--sets 16]
-       [--coupled-ms 4,32,64] [--pb-ms 32,128,512] [--ratio 32,512] [--repeats 7]
+       [--coupled-ms 4,32,64] [--pb-ms 32,128,512] [--klein-ms 4,32]
+       [--ratio 32,512] [--repeats 7]
 
 Random spatial keyframe sets (n = 5, end twists; seeds 0 … sets-1), float64,
 hermite elements, ``certify=False``, default tolerance and cap (50):
@@ -11,7 +12,8 @@ hermite elements, ``certify=False``, default tolerance and cap (50):
   problem, at each m of ``--coupled-ms``;
 - Park–Brockett (the default, solved split) at each m of ``--pb-ms``;
 - a coupled ``LeftInvariant`` W with an arbitrary rotation–translation
-  coupling (``benchmark.coupled_metric``, condition number 10), at m = 4.
+  coupling (``benchmark.coupled_metric``, condition number 10), at m = 4;
+- the Klein form (Newton, the default for it) at each m of ``--klein-ms``.
 
 For each: the largest and mean iteration count over the sets (one
 ``jit(vmap)`` batch), the mean number of linearisations, and how many
@@ -90,6 +92,7 @@ def main(argv=None):
     ap.add_argument("--sets", type=int, default=16)
     ap.add_argument("--coupled-ms", default="4,32,64")
     ap.add_argument("--pb-ms", default="32,128,512")
+    ap.add_argument("--klein-ms", default="4,32")
     ap.add_argument("--ratio", default="32,512", help="two m for the time ratio")
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--no-hard", action="store_true", help="skip the arbitrary W")
@@ -108,6 +111,8 @@ def main(argv=None):
         rows.append(
             ("Park–Brockett (split)", m, iterations(sj.ParkBrockett(), m, batch))
         )
+    for m in ms(a.klein_ms):
+        rows.append(("Klein (Newton)", m, iterations(sj.Klein(), m, batch)))
     if not a.no_hard:
         rows.append(
             ("arbitrary coupled W (cond 10)", 4, iterations(coupled_metric(), 4, batch))
@@ -124,7 +129,7 @@ def main(argv=None):
         + "`.",
         "",
         f"{a.sets} random spatial sets (n = 5, end twists), float64, hermite, "
-        "default solver (Gauss–Newton), tolerance and cap (50). Iterations: "
+        "default solver (Gauss–Newton; Newton for Klein), tolerance and cap (50). Iterations: "
         "accepted steps; linearisations: evaluations of the element kernel "
         "(trials included).",
         "",

@@ -224,7 +224,7 @@ def _lbfgs(p: Problem, state0, num_nodes: int, max_iters, threshold, history_len
         outer,
         (state0, jnp.asarray(0, jnp.int32), jnp.asarray(jnp.inf, dtype)),
     )
-    g = jax.grad(lambda x: energy(p, p.scheme.retract(state, x)))(
+    g = jax.grad(lambda x: energy(p, p.scheme.retract_local(state, x)))(
         jnp.zeros(m.shape, dtype)
     )
     return state, {

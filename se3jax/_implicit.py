@@ -8,7 +8,8 @@ stationary. Write the state near ``x*`` as
 where θ is everything the problem depends on (keyframes, times, end twists,
 metric), ``anchor`` overwrites the fixed variables (keyframe poses, prescribed
 end twists) with their values from θ, and z holds the per-node retraction
-coordinates (zero on fixed variables). Stationarity ``∇_z e(0, θ) = 0`` with
+coordinates (zero on fixed variables; ``retract`` is the scheme's chart,
+``retract_local``). Stationarity ``∇_z e(0, θ) = 0`` with
 ``e(z, θ) = J(x(z, θ); θ)`` gives
 
     ż = −H⁻¹ (∂_θ ∇_z e) θ̇,      ẋ = ∂_θ x · θ̇ + ∂_z x · ż,
@@ -99,7 +100,7 @@ def implicit_solution(
             mask); ``U`` unused.
         anchor: ``anchor(state, kf) -> state`` with the fixed variables
             replaced by their values from ``kf``.
-        scheme: the discretisation (``retract``, ``nvar``, ``width``).
+        scheme: the discretisation (``retract_local``, ``nvar``, ``width``).
         num_nodes: number of nodes (static).
         fixed_tangent: ``fixed_tangent(state, kf, dkf) -> (N, nvar)``, the
             fixed variables' tangent in node increments; with it (and a
@@ -160,7 +161,8 @@ def implicit_solution(
         )
 
         def place(kf, z):
-            return scheme.retract(anchor(state, kf), z)
+            # The chart: only the first order at z = 0 enters the tangent.
+            return scheme.retract_local(anchor(state, kf), z)
 
         z0 = jnp.zeros_like(z_dot)
         _, state_dot = jax.jvp(place, (kf, z0), (dkf, z_dot))
