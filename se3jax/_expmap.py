@@ -248,19 +248,22 @@ def _local(kf: Keyframes, newton_iters: int) -> Trajectory:
             V, delta, h, Phi, Phi_inv, kf.twist_start, kf.twist_end, nv
         )
 
-    def newton(_, carry):
-        V, _step = carry
-        r, lo, di, up = tridiagonal_jacobian(residual, V)
+    def newton(i, carry):
+        V, step, _res = carry
+        # (The residual is quadratic in V: Δ and Φ are fixed.)
+        r, lo, di, up = tridiagonal_jacobian(residual, V, quadratic=True)
         dV = block_thomas_solve(lo, di, up, r)
-        return V - dV, jnp.max(jnp.abs(dV))
+        # The last pass only evaluates the residual at the result.
+        last = i == newton_iters
+        V = jnp.where(last, V, V - dV)
+        step = jnp.where(last, step, jnp.max(jnp.abs(dV)))
+        return V, step, jnp.max(jnp.abs(r))
 
     # From V = 0 the first Newton step solves the linear part exactly
     # (the quadratic term's derivative vanishes there).
     V0 = jnp.zeros((kf.n, 6), poses.dtype)
-    V, last_step = jax.lax.fori_loop(
-        0, newton_iters, newton, (V0, jnp.asarray(jnp.inf, poses.dtype))
-    )
-    res = jnp.max(jnp.abs(residual(V)))
+    inf = jnp.asarray(jnp.inf, poses.dtype)
+    V, last_step, res = jax.lax.fori_loop(0, newton_iters + 1, newton, (V0, inf, inf))
     scale = 1 + jnp.max(jnp.abs(V))
     tol = 100 * jnp.finfo(poses.dtype).eps ** 0.75
     info = {

@@ -309,10 +309,8 @@ class HermiteScheme:
         is differentiated), y → z = (ξ, ξ̇, ξ̈) at each
         point (the Hermite basis, scalars), and the point density
         ``f(z) = ⟨A, A⟩_W``. Since ``A = Φ(ξ)ξ̈ + c(ξ, ξ̇)`` is affine in ξ̈,
-        ``∇²f = 2 (J_Aᵀ W J_A + ∇²⟨λ, A⟩)`` with ``λ = W A`` held fixed needs
-        second derivatives only along the 12 directions (ξ, ξ̇): the ξ̈ columns
-        of ``∇²⟨λ, A⟩`` are the transposes of its ξ̈ rows, and its ξ̈ξ̈ block
-        is zero.
+        ``∇²f`` needs forward-over-reverse derivatives only along the 12
+        directions (ξ, ξ̇); its ξ̈ξ̈ block is ``2 ΦᵀWΦ``.
 
         Args:
             local: ``((2, 4, 4), (2, 6))`` poses and twists of nodes k, k+1.
@@ -350,24 +348,31 @@ class HermiteScheme:
             return metric.covariant_accel(*twist_and_rate(a, b, c))
 
         def point(a, b, c):
-            A = accel(a, b, c)
-            # One forward-mode pass along all 18 directions (one trace).
-            JA = jax.jacfwd(lambda z: accel(z[:6], z[6:12], z[12:]))(
-                jnp.concatenate([a, b, c])
-            )  # (6, 18)
-            lam = W @ A
+            z = jnp.concatenate([a, b, c])
 
-            def s_grad(ab):
-                return jax.grad(lambda z: lam @ accel(z[:6], z[6:12], z[12:]))(
-                    jnp.concatenate([ab, c])
-                )
+            def f(z):
+                A = accel(z[:6], z[6:12], z[12:])
+                return A @ W @ A, A
 
-            S = jax.jacfwd(s_grad)(jnp.concatenate([a, b]))  # (18, 12)
-            S = jnp.concatenate(
-                [S, jnp.concatenate([S[12:].T, jnp.zeros((6, 6), h.dtype)])], 1
+            def grad_f(z):
+                g, A = jax.grad(f, has_aux=True)(z)
+                return g, (g, A)
+
+            # Rows (ξ, ξ̇) of ∇²f by forward over reverse, in one trace; the ξ̈ξ̈
+            # block is 2 Φᵀ W Φ (A is affine in ξ̈ with coefficient Φ(ξ)).
+            rows, (g, A) = jax.vmap(
+                lambda u: jax.jvp(grad_f, (z,), (u,), has_aux=True)[1:],
+                out_axes=(0, None),
+            )(jnp.eye(18, 12, dtype=h.dtype).T)
+            Phi = jnp.swapaxes(dexp_apply(a, jnp.eye(6, dtype=h.dtype)), 0, 1)
+            cc = 2 * Phi.T @ W @ Phi
+            Hf = jnp.concatenate([rows, jnp.concatenate([rows[:, 12:].T, cc], 1)], 0)
+            JA = (
+                None
+                if not mixed
+                else jax.jacfwd(lambda z: accel(z[:6], z[6:12], z[12:]))(z)
             )
-            Hf = 2 * (JA.T @ W @ JA + S)
-            return A, 2 * (JA.T @ lam), Hf, JA
+            return A, g, Hf, JA
 
         # (q, 6), (q, 18), (q, 18, 18), (q, 6, 18)
         A, gq, Hq, JA = jax.vmap(point)(xi, dxi, ddxi)

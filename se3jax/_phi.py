@@ -34,14 +34,17 @@ def cross(a: _V3, b: _V3) -> _V3:
     As ``roll(a * roll(b) − roll(a) * b)`` (rolls by one component): three
     rolls and three element-wise operations, fewer operations than
     ``jnp.cross`` or a component-wise formula, so smaller programs; under a
-    jit so that each shape is traced once.
+    jit so that each shape is traced once. The result is materialised
+    (``optimization_barrier``): a cross product feeds several others, and XLA
+    would otherwise copy its whole operand chain into every consumer's fused
+    kernel (14-22% less machine code for the element Hessians).
     """
     a, b = jnp.broadcast_arrays(a, b)
 
     def roll(x):  # (x₁, x₂, x₀)
         return jnp.concatenate([x[..., 1:], x[..., :1]], -1)
 
-    return roll(a * roll(b) - roll(a) * b)
+    return jax.lax.optimization_barrier(roll(a * roll(b) - roll(a) * b))
 
 
 def rotate(R: Float[Array, "*b 3 3"], x: _V3) -> _V3:

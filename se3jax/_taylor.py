@@ -188,7 +188,9 @@ def family_upto(K: int):
 
     @jax.custom_jvp
     def f(t2):
-        return _values(t2, K)
+        # Materialised once: the coefficients feed every closed form at the
+        # point, and XLA would recompute them inside each consumer's kernel.
+        return jax.lax.optimization_barrier(_values(t2, K))
 
     @f.defjvp
     def _jvp(primals, tangents):
