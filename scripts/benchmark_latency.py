@@ -11,17 +11,22 @@ twists): ``sj.min_accel(kf)`` with its defaults, Klein (Newton), ``jax.grad``
 of a loss through ``min_accel``, ``jax.jit(jax.vmap(sj.min_accel))`` at
 B = 64, and ``sj.expmap_spline``. The section gets one column per ``--label``
 (rows of earlier labels are kept, so a before/after pair measured in one
-sitting sits side by side).
+sitting sits side by side). With ``--ir`` each program also runs once more
+with XLA's dumps on, and the lines of unoptimised LLVM IR it generated are
+counted: a measure of the machine code XLA compiles that, unlike the
+latency, does not depend on the machine's load.
 """
 
 from __future__ import annotations
 
 import argparse
+import glob
 import json
 import os
 import re
 import subprocess
 import sys
+import tempfile
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -79,10 +84,12 @@ print("RESULT", out[0], out[1])
 """
 
 
-def run_one(name: str, root: str) -> tuple[float, float]:
+def _child(name: str, root: str, xla_flags: str | None = None):
     code = CHILD.format(tests=os.path.join(HERE, "..", "tests"), code=PROGRAMS[name][2])
     env = dict(os.environ)
     env.pop("XLA_FLAGS", None)
+    if xla_flags:
+        env["XLA_FLAGS"] = xla_flags
     env["JAX_PLATFORMS"] = env.get("JAX_PLATFORMS", "cpu")
     env["PYTHONPATH"] = root  # the se3jax under test
     p = subprocess.run(
@@ -91,8 +98,24 @@ def run_one(name: str, root: str) -> tuple[float, float]:
     m = re.search(r"RESULT (\S+) (\S+)", p.stdout)
     if p.returncode or m is None:
         raise RuntimeError(f"{name} failed:\n{p.stdout}\n{p.stderr[-3000:]}")
-    first, second = float(m.group(1)), float(m.group(2))
+    return float(m.group(1)), float(m.group(2))
+
+
+def run_one(name: str, root: str) -> tuple[float, float]:
+    """(first call − second call, second call) in s, in a fresh process."""
+    first, second = _child(name, root)
     return first - second, second
+
+
+def ir_lines(name: str, root: str) -> int:
+    """Lines of unoptimised LLVM IR that XLA generates for the program's first call."""
+    with tempfile.TemporaryDirectory() as d:
+        _child(name, root, f"--xla_dump_to={d}")
+        total = 0
+        for f in glob.glob(os.path.join(d, "*.ir-no-opt.ll")):
+            with open(f) as fh:
+                total += sum(1 for _ in fh)
+    return total
 
 
 def main(argv=None):
@@ -101,6 +124,9 @@ def main(argv=None):
     ap.add_argument("--only", default=",".join(PROGRAMS))
     ap.add_argument("--label", default="this commit")
     ap.add_argument("--print", action="store_true", help="print only, write nothing")
+    ap.add_argument(
+        "--ir", action="store_true", help="also count each program's LLVM IR lines"
+    )
     ap.add_argument(
         "--root",
         default=os.path.dirname(HERE),
@@ -117,7 +143,13 @@ def main(argv=None):
     for name in args.only.split(","):
         lat, run = run_one(name, os.path.abspath(args.root))
         results[name] = (lat, run)
-        print(f"{name:10s} latency {lat:7.2f} s   run {run * 1e3:8.1f} ms", flush=True)
+        if args.ir:
+            results[name] += (ir_lines(name, os.path.abspath(args.root)),)
+        extra = f"   IR {results[name][2]:8d} lines" if args.ir else ""
+        print(
+            f"{name:10s} latency {lat:7.2f} s   run {run * 1e3:8.1f} ms{extra}",
+            flush=True,
+        )
     if args.print:
         return
     store = args.store
@@ -133,20 +165,30 @@ def main(argv=None):
     from _bench_md import machine, write_section
 
     labels = list(table)
+
+    def columns(lab):
+        with_ir = any(len(r) > 2 for r in table[lab].values())
+        return "latency / run" + (" / IR lines" if with_ir else "")
+
     head = "| program | budget | " + " | ".join(
-        f"{lab}: latency / run" for lab in labels
+        f"{lab}: {columns(lab)}" for lab in labels
     )
     lines = [head + " |", "|---|---|" + "---|" * len(labels)]
     for name, (desc, budget, _) in PROGRAMS.items():
         cells = []
         for lab in labels:
             r = table[lab].get(name)
-            cells.append("–" if r is None else f"{r[0]:.1f} s / {r[1] * 1e3:.1f} ms")
+            cell = "–" if r is None else f"{r[0]:.1f} s / {r[1] * 1e3:.1f} ms"
+            if r is not None and len(r) > 2:
+                cell += f" / {r[2] / 1000:.0f}k"
+            cells.append(cell)
         lines.append(f"| {desc} | ≤ {budget:g} s | " + " | ".join(cells) + " |")
     body = (
         f"Machine: {machine()}.\n\nCommand: `python scripts/benchmark_latency.py "
-        f"--label LABEL`, one fresh process per program, no persistent cache. "
-        "Latency = first call − second call.\n\n" + "\n".join(lines)
+        f"--label LABEL [--ir]`, one fresh process per program, no persistent "
+        "cache. Latency = first call − second call. IR lines: unoptimised LLVM "
+        "IR that XLA generated for the first call (a second process with XLA's "
+        "dumps on), independent of the machine's load.\n\n" + "\n".join(lines)
     )
     write_section(args.out, TITLE, body)
 

@@ -14,7 +14,7 @@ from se3jax._keyframes import Keyframes
 from se3jax._metrics import Klein, LeftInvariant, Metric, ParkBrockett, ProductMetric
 from se3jax._minaccel import min_accel
 from se3jax._ragged import stack, unstack
-from se3jax._results import RESULTS
+from se3jax._results import RESULTS, Statistics
 from se3jax._trajectory import Trajectory
 from se3jax._validate import describe_fault
 
@@ -28,6 +28,7 @@ __all__ = [
     "Metric",
     "ParkBrockett",
     "ProductMetric",
+    "Statistics",
     "Trajectory",
     "compiler_options",
     "describe_fault",

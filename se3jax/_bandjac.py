@@ -22,17 +22,13 @@ _SubBlocks = Float[Array, "n-1 d d"]
 
 
 def tridiagonal_jacobian(
-    fn, x: _Nodes, quadratic: bool = False
+    fn, x: _Nodes
 ) -> tuple[_Nodes, _SubBlocks, _Blocks, _SubBlocks]:
     """Value and block-tridiagonal Jacobian of a nearest-neighbour map.
 
     Args:
         fn: ``(N, d) → (N, d)``, row i depending on rows i−1..i+1 only.
         x: ``(N, d)`` point.
-        quadratic: ``fn`` is a polynomial of degree at most 2 in x (static).
-            Then ``F(x + su) − F(x − su) = 2s J(x)u`` exactly, so the
-            products come from evaluations of ``fn`` alone, without
-            differentiating it (a smaller program; rounding as for ``F``).
 
     Returns:
         ``(fn(x), lower, diag, upper)`` with ``lower[i] = ∂F_{i+1}/∂x_i``,
@@ -46,16 +42,8 @@ def tridiagonal_jacobian(
         colour[None, None, :, None] == jnp.arange(3)[:, None, None, None]
     ) * eye[None, :, None, :]
     tangents = tangents.astype(x.dtype)  # (3, d, n, d)
-    if quadratic:
-        # s ~ |x| balances the rounding of the linear and quadratic parts.
-        s = 1 + jnp.max(jnp.abs(x))
-        y = fn(x)
-        both = jax.vmap(fn)(x + s * jnp.stack([tangents, -tangents]).reshape(-1, n, d))
-        plus, minus = both.reshape(2, 3, d, n, d)
-        prods = (plus - minus) / (2 * s)  # (3, d, n, d): [c, e, row, out]
-    else:
-        y, jvp = jax.linearize(fn, x)
-        prods = jax.vmap(jax.vmap(jvp))(tangents)  # (3, d, n, d): [c, e, row, out]
+    y, jvp = jax.linearize(fn, x)
+    prods = jax.vmap(jax.vmap(jvp))(tangents)  # (3, d, n, d): [c, e, row, out]
 
     def block(rows, cols):
         # ∂F_rows/∂x_cols as (len, d_out, d_in).

@@ -250,8 +250,7 @@ def _local(kf: Keyframes, newton_iters: int) -> Trajectory:
 
     def newton(i, carry):
         V, step, _res = carry
-        # (The residual is quadratic in V: Δ and Φ are fixed.)
-        r, lo, di, up = tridiagonal_jacobian(residual, V, quadratic=True)
+        r, lo, di, up = tridiagonal_jacobian(residual, V)
         dV = block_thomas_solve(lo, di, up, r)
         # The last pass only evaluates the residual at the result.
         last = i == newton_iters

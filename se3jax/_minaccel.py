@@ -15,6 +15,7 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, Float
 
 from se3jax._checks import is_concrete
 from se3jax._chunks import in_chunks
@@ -82,6 +83,27 @@ def _abs_metric(metric: Metric) -> Metric:
         return ParkBrockett(jnp.abs(metric.alpha), jnp.abs(metric.beta))
     lam, Q = jnp.linalg.eigh(metric.matrix())
     return LeftInvariant((Q * jnp.abs(lam)) @ Q.T)
+
+
+def _chart_energy(warm: Trajectory, W) -> Float[Array, ""]:
+    """``∫ ⟨ξ̈, W ξ̈⟩ dt`` over the pieces of an exp-map spline, ξ each piece's chart.
+
+    Exact (ξ̈ is linear on a piece). At each piece's start ``ξ̈`` is the body
+    twist rate (``V̇ = Φ(ξ)ξ̈ + DΦ(ξ)[ξ̇]ξ̇`` at ξ = 0), for Klein the covariant
+    acceleration, and between keyframes it is of the same size: a positive
+    scale of the energy for the stopping test, without an energy evaluation.
+    """
+    c, h = warm.coeffs, jnp.diff(warm.knots)
+    a0 = 2 * c[:, 2]
+    a1 = a0 + 6 * c[:, 3] * h[:, None]
+
+    def q(x, y):
+        return jnp.einsum("ki,ij,kj->k", x, W, y)
+
+    per_piece = h * (q(a0, a0) + q(a0, a1) + q(a1, a1)) / 3
+    if warm.num_pieces is not None:
+        per_piece = jnp.where(jnp.arange(h.shape[0]) < warm.num_pieces, per_piece, 0)
+    return jnp.sum(per_piece)
 
 
 def _rounding_energy(kf, metric: Metric, t_nodes):
@@ -204,10 +226,11 @@ def _solve_impl(
         U = residual_factor(W) if solver in _MINIMISERS else None
         p = problem(kf, metric, U)
         # The stopping test: decrement ≤ (tol² + 32 eps) · S, S the warm
-        # start's energy under |W| (positive for Klein too). The decrement
-        # predicts the energy still to be gained; within an ulp or so of the
-        # energy it is the order of a sum, hence the 32 eps floor (the
-        # polishing step at convergence restores full accuracy).
+        # start's energy, or where W may be indefinite its chart energy
+        # under |W| (positive for Klein too). The decrement predicts the
+        # energy still to be gained; within an ulp or so of the energy it is
+        # the order of a sum, hence the 32 eps floor (the polishing step at
+        # convergence restores full accuracy).
         fi = jnp.finfo(dtype)
         floor = _rounding_energy(kf, metric, t_nodes)
         if metric.definite is True or (
@@ -215,7 +238,7 @@ def _solve_impl(
         ):
             S = None  # |W| = W: the loop's first evaluation is S
         else:
-            S = energy(problem(kf, _abs_metric(metric)), state0)
+            S = _chart_energy(warm, _abs_metric(metric).matrix().astype(dtype))
 
         def threshold(E0):
             scale = E0 if S is None else S
@@ -332,7 +355,9 @@ def min_accel(
             decrement ``gᵀH̃⁻¹g`` (``H̃`` the secant-corrected ``JᵀJ``; the
             energy still to be gained), or for
             Newton ``|g||H⁻¹g|``, is below ``tol² + 32 eps`` times the warm start's
-            energy under |W| (default tol 1e-9 in float64, 1e-3 in float32).
+            energy (for Newton on a metric that may be indefinite, the energy
+            of its exp-map coordinates ``∫⟨ξ̈, |W|ξ̈⟩``) (default tol 1e-9 in
+            float64, 1e-3 in float32).
         certify: compute the inertia of the exact Hessian at the solution
             (``info["inertia"]``, ``info["is_minimum"]``; static; default
             False). Newton reports them always; for the other solvers they

@@ -1,4 +1,5 @@
-"""How a call ended: the :class:`RESULTS` enumeration and its code in ``info``.
+"""How a call ended: the :class:`RESULTS` enumeration, its code in ``info``, and
+the typed :class:`Statistics`.
 
 Every method's :class:`~se3jax.Trajectory` carries ``info["result"]``, the
 index of a :class:`RESULTS` member (an int32 array, so that it batches under
@@ -11,12 +12,14 @@ minimum was asked for.
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Int
+from jaxtyping import Array, Bool, Float, Int
 
-__all__ = ["RESULTS", "result_code", "result_item"]
+__all__ = ["RESULTS", "Statistics", "result_code", "result_item"]
 
 
 class RESULTS(eqx.Enumeration):
@@ -98,3 +101,66 @@ def result_item(code: Int[Array, "*b"]) -> RESULTS:
         return _scalar_item(code)
     flat = jax.vmap(_scalar_item)(code.reshape(-1))
     return jax.tree.map(lambda v: v.reshape(code.shape), flat)
+
+
+class Statistics(eqx.Module):
+    """What a method reports about its run, typed (``Trajectory.stats``).
+
+    A view of ``Trajectory.info`` with one attribute per statistic; a method
+    that does not report one leaves it None (the closed forms report only the
+    input checks, the local-chart exp-map spline its Newton iteration). A
+    pytree: it batches under ``jax.vmap`` (every array gains the batch axes)
+    and crosses ``jit`` like the trajectory.
+
+    Attributes:
+        result: ``()`` int32, the :class:`RESULTS` index (``Trajectory.result``
+            is the member).
+        iterations: ``()`` int32, accepted iterations (Gauss–Newton, Newton,
+            the external solvers, the local chart's Newton steps).
+        evaluations: ``()`` int32, linearisations the banded solvers made
+            (accepted and rejected trials, the warm start and the polishing
+            step).
+        converged: ``()`` bool, the stopping test passed.
+        stalled: ``()`` bool, the line search found no decrease.
+        energy: ``()`` discrete energy at the solution.
+        warm_start_energy: ``()`` discrete energy of the exp-map warm start.
+        energy_history: ``(L,)`` energy at each accepted iterate, NaN-padded
+            (L a power of two above ``max_iters``, at least 64).
+        grad_norm: ``()`` Euclidean norm of the final gradient over the free
+            variables.
+        decrement: ``()`` the last decrement ``gᵀH⁻¹g`` (H the solver's
+            matrix), what the stopping test compares; NaN where a solver has
+            none.
+        residual: ``()`` largest C² residual of the local-chart exp-map spline.
+        chart_ok: ``()`` bool, the global exp-map chart represents the keyframes.
+        inertia: ``(3,)`` int, positive, negative and zero eigenvalues of the
+            exact Hessian over the free variables (the certificate).
+        is_minimum: ``()`` bool, that Hessian is positive definite (Remark 4.1).
+        input_ok: ``()`` bool, every input value passed its check.
+        input_fault: ``()`` int32, the fault code (:func:`se3jax.describe_fault`).
+        input_fault_index: ``()`` int32, the first keyframe at fault.
+    """
+
+    result: Int[Array, "*b"] | None = None
+    iterations: Int[Array, "*b"] | None = None
+    evaluations: Int[Array, "*b"] | None = None
+    converged: Bool[Array, "*b"] | None = None
+    stalled: Bool[Array, "*b"] | None = None
+    energy: Float[Array, "*b"] | None = None
+    warm_start_energy: Float[Array, "*b"] | None = None
+    energy_history: Float[Array, "*b L"] | None = None
+    grad_norm: Float[Array, "*b"] | None = None
+    decrement: Float[Array, "*b"] | None = None
+    residual: Float[Array, "*b"] | None = None
+    chart_ok: Bool[Array, "*b"] | None = None
+    inertia: Int[Array, "*b 3"] | None = None
+    is_minimum: Bool[Array, "*b"] | None = None
+    input_ok: Bool[Array, "*b"] | None = None
+    input_fault: Int[Array, "*b"] | None = None
+    input_fault_index: Int[Array, "*b"] | None = None
+
+    @classmethod
+    def from_info(cls, info: dict) -> Statistics:
+        """The statistics in a method's ``info`` dict (other keys are ignored)."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in info.items() if k in names})

@@ -29,7 +29,7 @@ from se3jax._checks import is_concrete
 from se3jax._compile import entry_jit
 from se3jax._metrics import Metric
 from se3jax._phi import cross, dexp_apply, twist_and_rate
-from se3jax._results import RESULTS, result_item
+from se3jax._results import RESULTS, Statistics, result_item
 from se3jax._se3 import exp
 
 __all__ = ["Trajectory"]
@@ -44,7 +44,8 @@ class Trajectory(eqx.Module):
         coeffs: ``(K, 4, 6)`` cubic coefficients ``c₀..c₃`` of each piece.
         info: a dict of diagnostics (arrays): ``result`` (the code of
             :attr:`result`) for every method, and the solver's statistics
-            (``iterations``, ``converged``, ...) for iterative ones.
+            (``iterations``, ``converged``, ...) for iterative ones;
+            :attr:`stats` is the same, typed.
         method: the name of the method that produced it (static).
         num_pieces: number of valid pieces (a scalar int array), or None for
             all K. Set for members of a ragged batch (:func:`se3jax.stack`): the
@@ -149,6 +150,11 @@ class Trajectory(eqx.Module):
         sj.RESULTS.successful`` is a boolean array under ``vmap``).
         """
         return result_item(self.info.get("result", 0))
+
+    @property
+    def stats(self) -> Statistics:
+        """The run's statistics, typed: :class:`~se3jax.Statistics` (from ``info``)."""
+        return Statistics.from_info(self.info)
 
     @property
     def message(self) -> str:

@@ -14,8 +14,8 @@ DTYPES = [jnp.float32, jnp.float64]
 RTOL = {jnp.float32: 2e-5, jnp.float64: 1e-13}
 
 
-def _map(quadratic: bool, n: int, d: int, seed: int = 0):
-    """A nearest-neighbour map (N, d) → (N, d): quadratic, or with a sine."""
+def _map(n: int, d: int, seed: int = 0):
+    """A nonlinear nearest-neighbour map (N, d) → (N, d)."""
     rng = np.random.default_rng(seed)
     A, B, C = (jnp.asarray(rng.normal(size=(3, d, d))) for _ in range(3))
     Q = jnp.asarray(rng.normal(size=(d, d, d)))
@@ -28,7 +28,7 @@ def _map(quadratic: bool, n: int, d: int, seed: int = 0):
         lin = lin + xp @ C[0].T.astype(x.dtype)
         q = jnp.einsum("ijk,nj,nk->ni", Q.astype(x.dtype), xm, xp + x)
         out = lin + q + 1.0
-        return out if quadratic else out + jnp.sin(x * xp)
+        return out + jnp.sin(x * xp)
 
     return fn
 
@@ -42,29 +42,16 @@ def _dense_blocks(fn, x):
 
 @pytest.mark.parametrize("dtype", DTYPES)
 @pytest.mark.parametrize("n,d", [(1, 3), (2, 6), (7, 6)])
-@pytest.mark.parametrize("quadratic", [False, True])
-def test_blocks_match_the_dense_jacobian(quadratic, n, d, dtype):
-    fn = _map(True, n, d)
+def test_blocks_match_the_dense_jacobian(n, d, dtype):
+    fn = _map(n, d)
     x = 3 * jnp.asarray(np.random.default_rng(1).normal(size=(n, d)), dtype)
-    y, lo, di, up = jax.jit(lambda x: tridiagonal_jacobian(fn, x, quadratic))(x)
+    y, lo, di, up = jax.jit(lambda x: tridiagonal_jacobian(fn, x))(x)
     ref = _dense_blocks(fn, x)
     scale = max(float(jnp.max(jnp.abs(b))) for b in ref if b.size) + 1
     np.testing.assert_allclose(y, fn(x), rtol=RTOL[dtype], atol=RTOL[dtype] * scale)
     for got, want in zip((lo, di, up), ref, strict=True):
         assert got.shape == want.shape and got.dtype == dtype
         np.testing.assert_allclose(got, want, atol=10 * RTOL[dtype] * scale)
-
-
-def test_quadratic_mode_is_only_for_quadratic_maps():
-    # On a map with a sine the evaluation-only products are not the Jacobian
-    # (the contract's precondition matters), while autodiff's are.
-    fn = _map(False, 5, 3)
-    x = jnp.asarray(np.random.default_rng(2).normal(size=(5, 3)))
-    ref = _dense_blocks(fn, x)[1]
-    exact = tridiagonal_jacobian(fn, x)[2]
-    from_values = tridiagonal_jacobian(fn, x, quadratic=True)[2]
-    np.testing.assert_allclose(exact, ref, atol=1e-12)
-    assert float(jnp.max(jnp.abs(from_values - ref))) > 1e-3
 
 
 @pytest.mark.parametrize("dtype", DTYPES)

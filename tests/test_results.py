@@ -64,3 +64,24 @@ def test_every_method_reports_its_result():
     for tr in (sj.expmap_spline(kf), sj.geodesic_path(kf)):
         assert bool(tr.result == R.successful) and tr.message == ""
         assert tr.info["result"].dtype == jnp.int32
+
+
+def test_statistics_are_the_info_typed():
+    from helpers import paper_keyframes
+
+    kf = paper_keyframes()
+    tr = sj.min_accel(kf, samples_per_segment=2)
+    st = tr.stats
+    assert isinstance(st, sj.Statistics)
+    for name in ("iterations", "converged", "energy", "evaluations", "input_ok"):
+        np.testing.assert_array_equal(getattr(st, name), tr.info[name])
+    assert st.residual is None and st.chart_ok is None
+    assert int(st.result) == int(tr.info["result"])
+    # A closed form reports its checks only; the local chart its Newton steps.
+    ex = sj.expmap_spline(kf).stats
+    assert ex.iterations is None and bool(ex.chart_ok) and bool(ex.input_ok)
+    loc = sj.expmap_spline(kf, chart="local").stats
+    assert bool(loc.converged) and float(loc.residual) < 1e-9
+    # A pytree: batched like the trajectory.
+    batch = jax.vmap(lambda k: sj.expmap_spline(k, chart="local"))(sj.stack([kf, kf]))
+    assert batch.stats.residual.shape == (2,) and batch.stats.energy is None
