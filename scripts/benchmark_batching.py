@@ -43,7 +43,7 @@ from _bench_md import machine, median_time, write_section  # noqa: E402
 from helpers import random_keyframes  # noqa: E402
 
 import se3jax as sj  # noqa: E402
-from se3jax._chunks import _split  # noqa: E402
+from se3jax._util.chunks import _split  # noqa: E402
 
 N_KEY = 4
 CHUNK = 256  # min_accel(batch_chunk=...): batches above it are solved in chunks

@@ -31,8 +31,8 @@ from _bench_md import machine, median_time, write_section  # noqa: E402
 from benchmark import expmap_fn, keyframe_batch  # noqa: E402
 
 import se3jax as sj  # noqa: E402
-from se3jax import _minaccel as MA  # noqa: E402
-from se3jax import _solvers as S  # noqa: E402
+from se3jax._methods import minaccel as MA  # noqa: E402
+from se3jax._solver import descent as S  # noqa: E402
 
 EVALS = 100
 
@@ -124,7 +124,7 @@ def main(argv=None):
 
     def res(k, s):
         p = problem(k, m)[0]
-        loc = S._windows(p, s)
+        loc = S.windows(p, s)
         r = jax.vmap(lambda lo, h: p.scheme.element_residual(lo, h, p.metric, p.U))(
             loc, p.h
         )

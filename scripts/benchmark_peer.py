@@ -4,7 +4,7 @@ Usage: python scripts/benchmark_peer.py [--out BENCHMARKS.md] [--quick] [--print
 
 The default min_accel problem (hermite, Park–Brockett, m = 4, n = 5 random
 spatial keyframes with end twists, float64), posed for optimistix as
-``solver="jaxopt-lm"`` poses it for jaxopt (``se3jax/_external.py``): a flat
+``solver="jaxopt-lm"`` poses it for jaxopt (``se3jax/_solver/external.py``): a flat
 vector of the free variables in tangent coordinates around the same warm
 start, the residual the concatenation of the hermite element residuals. For
 se3jax's banded Gauss–Newton (``sj.min_accel``), ``optimistix.GaussNewton``,
@@ -40,9 +40,9 @@ from _bench_md import machine, median_time, write_section  # noqa: E402
 from benchmark import keyframe_batch, pose_error  # noqa: E402
 
 import se3jax as sj  # noqa: E402
-from se3jax import _minaccel as MA  # noqa: E402
-from se3jax._hermite import HermiteScheme  # noqa: E402
-from se3jax._solvers import Problem, _windows, energy  # noqa: E402
+from se3jax._methods import minaccel as MA  # noqa: E402
+from se3jax._methods.hermite import HermiteScheme  # noqa: E402
+from se3jax._solver.descent import Problem, energy, windows  # noqa: E402
 
 N_KEYS = 5
 M = 4  # hermite's default samples per segment
@@ -56,9 +56,9 @@ MAX_STEPS = 256  # optimistix's default cap
 
 
 def flat_problem(kf):
-    """The flat least-squares problem of ``_external.solve_external`` for kf.
+    """The flat least-squares problem of ``se3jax._solver.external.solve_external`` for kf.
 
-    Same problem and warm start as ``_minaccel._solve_impl`` (exp-map spline,
+    Same problem and warm start as ``minaccel._solve_impl`` (exp-map spline,
     local chart, 8 Newton steps); returns ``(residual, z0, to_state, p,
     t_nodes)``, ``residual(z, args)`` in optimistix's signature.
     """
@@ -66,7 +66,7 @@ def flat_problem(kf):
     key_idx = np.arange(kf.n) * M
     t_nodes = MA.node_times(kf.times, M)
     nn = scheme.num_nodes(t_nodes)
-    state0 = scheme.initial_state(kf, MA._expmap_local(kf, 8), t_nodes, key_idx)
+    state0 = scheme.initial_state(kf, MA.local_chart_spline(kf, 8), t_nodes, key_idx)
     metric = sj.ParkBrockett()
     U = MA.residual_factor(metric.matrix().astype(kf.dtype))
     p = Problem(
@@ -91,7 +91,7 @@ def flat_problem(kf):
 
     def residual(z, args=None):
         del args
-        local = _windows(p, to_state(z))
+        local = windows(p, to_state(z))
         r = jax.vmap(lambda loc, h: scheme.element_residual(loc, h, p.metric, p.U))(
             local, p.h
         )

@@ -5,7 +5,7 @@ Usage::
     python scripts/figure1.py [-o figure1.png]
 
 Prints the energy table and the rotation check, and writes the PNG; the same
-as ``se3jax demo`` (both run :func:`se3jax._demo.run_demo`).
+as ``se3jax demo`` (both run :func:`se3jax.cli._demo.run_demo`).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from se3jax._demo import run_demo
+from se3jax.cli._demo import run_demo
 
 
 def main(argv: list[str] | None = None) -> int:

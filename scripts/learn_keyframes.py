@@ -11,7 +11,7 @@ not work: measured, the loss falls from 0.45 to 6e-9 with β/α stuck at 0.94
 against the true 0.5 — the sampled poses barely depend on the ratio once the
 keyframes are free.) Every loss evaluation solves the minimum-acceleration problem;
 its gradient comes from implicit differentiation at the optimum
-(``se3jax._implicit``), not from back-propagation through the solver.
+(``se3jax._solver.implicit``), not from back-propagation through the solver.
 
 Prints the loss curve and the recovered keyframes' error; with
 ``--plot`` writes the loss curve as a PNG.

@@ -7,16 +7,22 @@ twists are body twists ordered ``(ω, v)``.
 """
 
 from se3jax import lie
-from se3jax._compile import compiler_options
-from se3jax._expmap import expmap_spline
-from se3jax._geodesic import geodesic_path
-from se3jax._keyframes import Keyframes
-from se3jax._metrics import Klein, LeftInvariant, Metric, ParkBrockett, ProductMetric
-from se3jax._minaccel import min_accel
-from se3jax._ragged import stack, unstack
-from se3jax._results import RESULTS, Statistics
-from se3jax._trajectory import Trajectory
-from se3jax._validate import describe_fault
+from se3jax._methods.expmap import expmap_spline
+from se3jax._methods.geodesic import geodesic_path
+from se3jax._methods.minaccel import min_accel
+from se3jax._model.keyframes import Keyframes
+from se3jax._model.metrics import (
+    Klein,
+    LeftInvariant,
+    Metric,
+    ParkBrockett,
+    ProductMetric,
+)
+from se3jax._model.ragged import stack, unstack
+from se3jax._model.trajectory import Trajectory
+from se3jax._model.validate import describe_fault
+from se3jax._solver.results import RESULTS, Statistics
+from se3jax._util.compile import compiler_options
 
 __version__ = "0.1.0"
 

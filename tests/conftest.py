@@ -2,7 +2,7 @@
 
 import os
 
-# The compiler options se3jax uses for its own entry points (se3jax/_compile.py),
+# The compiler options se3jax uses for its own entry points (se3jax/_util/compile.py),
 # for the whole process: many tests jit their own functions around se3jax, and
 # the suite is compile-bound. Set before JAX starts a backend.
 #

@@ -22,7 +22,7 @@ def np_exp(xi):
 
 def paper_keyframes(dtype=np.float64):
     """The paper's planar example (§5): body twists (ω, v) = (0, 0, ω_z, v_x, v_y, 0)."""
-    from se3jax._demo import paper_keyframes as demo_keyframes
+    from se3jax.cli._demo import paper_keyframes as demo_keyframes
 
     return demo_keyframes(dtype)
 
@@ -66,7 +66,7 @@ def random_keyframes(
 
 def piece_limits(traj, k, side):
     """(pose, twist, twist_rate) of piece k exactly at its left (side=0) or right end."""
-    from se3jax._phi import twist_and_rate
+    from se3jax.lie.phi import twist_and_rate
 
     c = traj.coeffs[k]
     s = 0.0 if side == 0 else float(traj.knots[k + 1] - traj.knots[k])
@@ -101,7 +101,7 @@ def hermite_interpolant(poses, twists, node_times):
     """
     import jax.numpy as jnp
 
-    from se3jax._hermite import HermiteScheme
+    from se3jax._methods.hermite import HermiteScheme
 
     state = (jnp.asarray(poses), jnp.asarray(twists))
     return HermiteScheme.trajectory(state, jnp.asarray(node_times), {}, None)

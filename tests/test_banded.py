@@ -1,4 +1,4 @@
-"""Tests for se3jax._banded (block-tridiagonal / pentadiagonal solvers)."""
+"""Tests for se3jax._linalg.banded (block-tridiagonal / pentadiagonal solvers)."""
 
 import jax
 
@@ -8,7 +8,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from se3jax._banded import (  # noqa: E402
+from se3jax._linalg.banded import (  # noqa: E402
     block_tridiag_cholesky,
     block_tridiag_cholesky_solve,
     block_tridiag_inertia,

@@ -1,4 +1,4 @@
-"""Tests for se3jax._bandjac: banded Jacobians by colouring, block-tridiagonal solve."""
+"""Tests for se3jax._linalg.bandjac: banded Jacobians by colouring, block-tridiagonal solve."""
 
 import jax
 
@@ -8,7 +8,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from se3jax._bandjac import block_thomas_solve, tridiagonal_jacobian  # noqa: E402
+from se3jax._linalg.bandjac import block_thomas_solve, tridiagonal_jacobian  # noqa: E402
 
 DTYPES = [jnp.float32, jnp.float64]
 RTOL = {jnp.float32: 2e-5, jnp.float64: 1e-13}

@@ -1,4 +1,4 @@
-"""Large batches solved in chunks (``min_accel(batch_chunk=...)``, ``_chunks.py``)."""
+"""Large batches solved in chunks (``min_accel(batch_chunk=...)``, ``se3jax/_util/chunks.py``)."""
 
 import jax
 import jax.numpy as jnp
@@ -7,7 +7,7 @@ import pytest
 from helpers import random_keyframes
 
 import se3jax as sj
-from se3jax._chunks import _split, in_chunks
+from se3jax._util.chunks import _split, in_chunks
 
 
 def _loop(x, a):

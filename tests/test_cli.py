@@ -1,6 +1,6 @@
 """``se3jax interpolate`` on real files: outputs against the library, bad input.
 
-Most tests call :func:`se3jax._cli.main` in-process (the batched solvers are
+Most tests call :func:`se3jax.cli._main.main` in-process (the batched solvers are
 cached per configuration, so the expmap compile is paid once); one runs the
 installed console script. Keyframe sets are small (n = 3) so each method
 compiles once per shape in a few seconds; min-accel is marked slow.
@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 
 import se3jax as sj
-from se3jax._cli import main
-from se3jax._io import rotations_from_quaternions
-from se3jax._io_write import CSV_COLUMNS, quaternions_from_rotations
+from se3jax.cli._io import rotations_from_quaternions
+from se3jax.cli._io_write import CSV_COLUMNS, quaternions_from_rotations
+from se3jax.cli._main import main
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -477,7 +477,7 @@ def test_console_script(tmp_path):
 
 _CACHE_PROBE = """
 import sys, jax
-from se3jax._cli import enable_compilation_cache
+from se3jax.cli._main import enable_compilation_cache
 print(enable_compilation_cache(sys.argv[1] == "off"))
 print(jax.config.jax_compilation_cache_dir)
 """

@@ -18,15 +18,15 @@ pytest.importorskip("evo")
 from evo.core.trajectory import PosePath3D, PoseTrajectory3D
 from evo.tools import file_interface as evo_io
 
-from se3jax._cli import kitti_times_path, main
-from se3jax._cli_batch import Progress
-from se3jax._io_traj import (
+from se3jax.cli._batch import Progress
+from se3jax.cli._io_traj import (
     format_stamp,
     guess_format,
     read_stamps,
     read_trajectory,
     write_trajectory,
 )
+from se3jax.cli._main import kitti_times_path, main
 
 EPOCH_NS = 1_403_636_579_763_555_584  # a EuRoC MH_01 stamp
 N = 7  # keyframes, 10 Hz

@@ -54,9 +54,9 @@ def test_default_solver_iterations_do_not_grow_with_the_mesh(metric, m, cap):
 def test_the_step_moves_twists_with_their_poses(group):
     # retract: to first order the chart g exp(δ), V + dV the derivatives are
     # taken in; exactly, for dV = δ̇ − ad_δ V, the body twist of g(t) exp(δ(t)).
-    from se3jax._hermite import HermiteScheme
-    from se3jax._so3 import so3_exp, unskew
-    from se3jax._so3hermite import SO3HermiteScheme
+    from se3jax._methods.hermite import HermiteScheme
+    from se3jax._methods.so3hermite import SO3HermiteScheme
+    from se3jax.lie.so3 import so3_exp, unskew
 
     rng = np.random.default_rng(3)
     k = 6 if group == "se3" else 3

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import se3jax as sj
-from se3jax import _demo
-from se3jax._cli import main
+from se3jax.cli import _demo
+from se3jax.cli._main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

@@ -48,7 +48,7 @@ def test_forward_mode_through_a_certified_solve_matches_reverse_mode(monkeypatch
     # covers both rules. certify=True forms the exact Hessian and the mixed
     # terms at the solution for the inertia, and the implicit rule must reuse
     # them: it forms neither those terms nor an autodiff gradient of its own.
-    import se3jax._implicit as imp
+    import se3jax._solver.implicit as imp
 
     calls = []
     terms, lin = imp.element_terms, imp.newton_linearize

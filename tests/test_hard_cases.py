@@ -242,13 +242,13 @@ def test_fifty_keyframes(dtype):
 def test_solver_meeting_nan_stops_and_says_so(dtype):
     # Validation bypassed (the private solve, same compilation as solve()):
     # NaN in a keyframe must stop the solver without a claim of success.
-    from se3jax._minaccel import _jitted_solve, default_tol
+    from se3jax._methods.minaccel import default_tol, jitted_solve
 
     kf0 = random_keyframes(3, n=4, dtype=dtype)
     P = np.array(kf0.poses)
     P[1, 0, 3] = np.nan
     kf = sj.Keyframes(P, kf0.times, kf0.twist_start, kf0.twist_end, checks="status")
-    tr = _jitted_solve()(
+    tr = jitted_solve()(
         kf,
         sj.ParkBrockett(),
         (jax.numpy.asarray(default_tol(dtype), dtype), jax.numpy.asarray(50)),
@@ -297,7 +297,7 @@ def test_gauss_newton_drops_useless_secant_pairs(monkeypatch, scale):
     # iterations here, most of them leaving the energy unchanged (to the cap
     # of 50 in an earlier version). The test now asks for a strict decrease
     # as well: 10 iterations (steps that lower it by a few ulps still pass).
-    from se3jax import _solvers
+    from se3jax._solver import descent as _solvers
 
     plain = _solvers._secant_direction
 

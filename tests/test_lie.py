@@ -228,7 +228,7 @@ def test_float64_threshold_would_break_float32():
     exact = 1 / 24 - 0.31**2 / 720 + 0.31**4 / 40320
     direct = (t * t + 2 * np.cos(t) - 2) / (2 * t**4)
     assert abs(direct - exact) / exact > 3e-5
-    from se3jax._taylor import coef_d
+    from se3jax.lie.taylor import coef_d
 
     assert abs(float(coef_d(jnp.float32(t * t))) - exact) / exact < 1e-6
 

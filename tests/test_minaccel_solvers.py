@@ -227,7 +227,7 @@ def test_generic_covariant_acceleration_matches_definition():
 
 
 def test_residual_factor_reproduces_metric():
-    from se3jax._minaccel import residual_factor
+    from se3jax._methods.minaccel import residual_factor
 
     W = sj.LeftInvariant.spatial_inertia(
         2.0, np.diag([0.3, 0.5, 0.7]), [0.8, -0.4, 0.3]

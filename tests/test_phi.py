@@ -1,4 +1,4 @@
-"""Matrix-free Φ actions (``se3jax._phi``) and the Gauss–Newton linear residual.
+"""Matrix-free Φ actions (``se3jax.lie.phi``) and the Gauss–Newton linear residual.
 
 The fast path must agree with the matrix forms of ``se3jax.lie`` everywhere,
 including the Taylor branches near 0 and the region near π, and its derivatives
@@ -14,8 +14,8 @@ from hypothesis import given
 from strategies import twists
 
 import se3jax as sj
-from se3jax import _phi as P
 from se3jax import lie as L
+from se3jax.lie import phi as P
 
 jax.config.update("jax_enable_x64", True)
 
@@ -141,8 +141,8 @@ def test_structured_jacobian_is_exact(metric, dtype, steps):
     # through the exact retracted residual, also where the element's relative
     # rotation takes the Taylor branches (near identity) or is close to π.
     # One program per metric and dtype, vmapped over the kinds of step.
-    from se3jax._hermite import HermiteData, HermiteScheme
-    from se3jax._minaccel import residual_factor
+    from se3jax._methods.hermite import HermiteData, HermiteScheme
+    from se3jax._methods.minaccel import residual_factor
 
     metric = sj.ParkBrockett(1.0, 2.0) if metric == "pb" else _coupled_metric()
     U = residual_factor(metric.matrix()).astype(dtype)
@@ -185,8 +185,8 @@ def test_element_map_curvature_is_exact(dtype):
     # form (_ymap_curvature) against autodiff through the matrix log, on
     # its own: in the element Hessian it is a fraction of MᵀHyM. Angles 0,
     # below the Taylor thresholds, generic, near π.
-    from se3jax._hermite import _element_map, _ymap_curvature
-    from se3jax._se3 import exp, inverse, log
+    from se3jax._methods.hermite import _element_map, _ymap_curvature
+    from se3jax.lie.se3 import exp, inverse, log
 
     rng = np.random.default_rng(4)
     cases = []
@@ -237,7 +237,7 @@ def test_structured_hessian_is_exact(metric, dtype):
     # HermiteScheme.energy_hessian; it must equal the autodiff Hessian of the exact
     # retracted element energy, whatever the metric and relative pose:
     # random, near the identity, near π; on valid and on ragged steps.
-    from se3jax._hermite import HermiteData, HermiteScheme
+    from se3jax._methods.hermite import HermiteData, HermiteScheme
 
     if metric == "coupled":
         metric = _coupled_metric()

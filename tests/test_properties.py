@@ -19,9 +19,9 @@ from strategies import poses as pose_strategy
 from strategies import twists
 
 import se3jax as sj
-from se3jax._hermite import HermiteScheme
-from se3jax._minaccel import node_times
-from se3jax._solvers import Problem, energy
+from se3jax._methods.hermite import HermiteScheme
+from se3jax._methods.minaccel import node_times
+from se3jax._solver.descent import Problem, energy
 
 L = sj.lie
 M = 4  # Hermite steps per segment (the default)

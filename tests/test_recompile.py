@@ -91,7 +91,7 @@ def test_user_jit_vmap_does_not_recompile():
 
 
 def test_compiler_options_and_their_fallback(monkeypatch):
-    from se3jax import _compile
+    from se3jax._util import compile as _compile
 
     opts = sj.compiler_options()
     assert opts in ({}, {"xla_cpu_use_fusion_emitters": False})

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import se3jax as sj
-from se3jax._results import result_code, result_item
+from se3jax._solver.results import result_code, result_item
 
 R = sj.RESULTS
 T, F = jnp.asarray(True), jnp.asarray(False)

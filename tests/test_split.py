@@ -18,8 +18,8 @@ from paper import paper_solve, planar_error
 from scipy.interpolate import CubicSpline
 
 import se3jax as sj
-from se3jax._hermite import HermiteData
-from se3jax._so3hermite import RotationMetric, SO3HermiteScheme
+from se3jax._methods.hermite import HermiteData
+from se3jax._methods.so3hermite import RotationMetric, SO3HermiteScheme
 
 N = 5
 

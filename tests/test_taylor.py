@@ -1,4 +1,4 @@
-"""The Taylor-coefficient functions and their closed-form derivatives (_taylor.py)."""
+"""The Taylor-coefficient functions and their closed-form derivatives (se3jax/lie/taylor.py)."""
 
 from fractions import Fraction
 from math import factorial
@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from se3jax import _taylor as tl
+from se3jax.lie import taylor as tl
 
 # θ² at 0, near it, on both sides of each dtype's switch (0.3² and 1²), of the
 # tail members' switch (4²), at π² and beyond (θ = 6, near 2π).

@@ -15,7 +15,7 @@ import pytest
 from helpers import random_keyframes
 
 import se3jax as sj
-from se3jax._validate import guard, tolerance
+from se3jax._model.validate import guard, tolerance
 
 N = 3
 

@@ -1,0 +1,234 @@
+"""Trajectory: the common result type, a piecewise ``G_k exp(ξ_k(t − τ_k))``.
+
+Every method in se3jax returns its curve in one representation: knots
+``τ_0 < … < τ_K``, and on each piece ``[τ_k, τ_{k+1}]`` a base pose ``G_k`` and
+a cubic ``ξ_k(s) = c₀ + c₁ s + c₂ s² + c₃ s³`` in ℝ⁶ (exp-map coordinates), so
+that ``γ(t) = G_k exp(ξ_k(t − τ_k))``. The exp-map spline in the global chart
+has one base ``A₁`` and ``c₀ = ξ_i``; the local chart, the piecewise geodesic
+and the Hermite minimum-acceleration elements have ``G_k`` the pose at τ_k and
+``c₀ = 0``.
+
+A trajectory from a decoupled solve (a product metric, :mod:`se3jax._methods.split`)
+carries its world position separately: ``positions`` holds a cubic in ℝ³ per
+piece, the bases have zero translation and ξ zero translational part, and
+the pose is ``(G_k exp(ξ_k) rotation, p_k(t − τ_k))``.
+
+Derivatives are exact: the body twist is ``V = Φ(ξ) ξ̇`` and its rate
+``V̇ = Φ(ξ) ξ̈ + DΦ(ξ)[ξ̇] ξ̇``, the directional derivative taken by forward-mode
+autodiff through the closed-form Φ.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float, Int
+
+from se3jax._model.metrics import Metric
+from se3jax._solver.results import RESULTS, Statistics, result_item
+from se3jax._util.checks import is_concrete
+from se3jax._util.compile import entry_jit
+from se3jax.lie.phi import cross, dexp_apply, twist_and_rate
+from se3jax.lie.se3 import exp
+
+__all__ = ["Trajectory"]
+
+
+class Trajectory(eqx.Module):
+    """A C⁰–C² curve on SE(3) as piecewise ``G_k exp(ξ_k(t − τ_k))``.
+
+    Attributes:
+        knots: ``(K+1,)`` (K1 = K + 1) increasing piece boundaries (keyframe times or finer).
+        bases: ``(K, 4, 4)`` base pose of each piece.
+        coeffs: ``(K, 4, 6)`` cubic coefficients ``c₀..c₃`` of each piece.
+        info: a dict of diagnostics (arrays): ``result`` (the code of
+            :attr:`result`) for every method, and the solver's statistics
+            (``iterations``, ``converged``, ...) for iterative ones;
+            :attr:`stats` is the same, typed.
+        method: the name of the method that produced it (static).
+        num_pieces: number of valid pieces (a scalar int array), or None for
+            all K. Set for members of a ragged batch (:func:`se3jax.stack`): the
+            pieces past it are padding, never evaluated, and ``t1`` is
+            ``knots[num_pieces]``.
+        positions: ``(K, 4, 3)`` cubic coefficients of the world position on
+            each piece, or None (the position is that of ``G_k exp(ξ_k)``).
+
+    Outside ``[t0, t1]`` the end pieces' polynomials are extrapolated.
+    """
+
+    knots: Float[Array, " K1"]  # leading space: a shape, not a forward reference
+    bases: Float[Array, "K 4 4"]
+    coeffs: Float[Array, "K 4 6"]
+    info: dict = eqx.field(default_factory=dict)
+    method: str = eqx.field(static=True, default="")
+    num_pieces: Int[Array, ""] | None = None
+    positions: Float[Array, "K 4 3"] | None = None
+
+    def _last_piece(self):
+        if self.num_pieces is None:
+            return self.knots.shape[0] - 2
+        return self.num_pieces - 1
+
+    def _locate(self, t: ArrayLike):
+        t = jnp.asarray(t, dtype=self.knots.dtype)
+        k = jnp.clip(
+            jnp.searchsorted(self.knots, t, side="right") - 1, 0, self._last_piece()
+        )
+        return k, t - self.knots[k]
+
+    def _coords(self, t: ArrayLike):
+        """ξ, ξ̇, ξ̈ at t, the piece index, and the world position's p, ṗ, p̈ (or None)."""
+        k, s = self._locate(t)
+        xi, dxi, ddxi = _cubic(self.coeffs[k], s)
+        pos = None if self.positions is None else _cubic(self.positions[k], s)
+        return k, xi, dxi, ddxi, pos
+
+    def _curve(self) -> Trajectory:
+        # The curve alone (no diagnostics): what the jitted evaluations take.
+        return Trajectory(
+            self.knots,
+            self.bases,
+            self.coeffs,
+            {},
+            self.method,
+            self.num_pieces,
+            self.positions,
+        )
+
+    def pose(self, t: ArrayLike) -> Float[Array, "*t 4 4"]:
+        """Pose γ(t), shape ``(*t.shape, 4, 4)``."""
+        return _pose(self._curve(), jnp.asarray(t, self.knots.dtype))
+
+    def twist(self, t: ArrayLike) -> Float[Array, "*t 6"]:
+        """Body twist ``γ(t)⁻¹ γ̇(t)``, ``(ω, v)``, shape ``(*t.shape, 6)``."""
+        return _twist(self._curve(), jnp.asarray(t, self.knots.dtype))
+
+    def twist_rate(self, t: ArrayLike) -> Float[Array, "*t 6"]:
+        """Time derivative of the body twist, shape ``(*t.shape, 6)``."""
+        return self.twist_and_rate(t)[1]
+
+    def twist_and_rate(self, t: ArrayLike):
+        """``(twist(t), twist_rate(t))`` sharing one evaluation of Φ."""
+        return _twist_and_rate(self._curve(), jnp.asarray(t, self.knots.dtype))
+
+    def energy(self, metric: Metric, points_per_piece: int = 16) -> Float[Array, ""]:
+        """``∫ ⟨A, A⟩_W dt`` over ``[knots[0], knots[-1]]``, A the covariant acceleration.
+
+        Gauss–Legendre quadrature on every piece; each piece is analytic, so
+        16 points give ~1e-12 relative accuracy for pieces that turn by up to a
+        few radians (raise ``points_per_piece`` for longer pieces).
+
+        Args:
+            metric: the metric W (``ParkBrockett``, ``Klein``, ``LeftInvariant``).
+            points_per_piece: quadrature points per piece (static).
+
+        Returns:
+            scalar energy (may be negative for the indefinite Klein form).
+        """
+        x, w = np.polynomial.legendre.leggauss(points_per_piece)
+        dt = self.knots.dtype
+        x, w = jnp.asarray(x, dt), jnp.asarray(w, dt)
+        a, b = self.knots[:-1, None], self.knots[1:, None]
+        h = b - a
+        t = a + 0.5 * h * (x + 1)  # (K, q)
+        V, Vd = self.twist_and_rate(t)
+        A = metric.covariant_accel(V, Vd)
+        density = metric.inner(A, A)
+        if self.num_pieces is not None:  # padding pieces evaluate piece K-1's cubic
+            density = jnp.where(
+                jnp.arange(h.shape[0])[:, None] < self.num_pieces, density, 0
+            )
+        return jnp.sum(0.5 * h * w * density)
+
+    @property
+    def result(self) -> RESULTS:
+        """How the call ended: a :class:`~se3jax.RESULTS` member (batched like ``info``).
+
+        From ``info["result"]``; ``RESULTS.successful`` for a trajectory
+        built by hand. Compare with ``==`` (``traj.result ==
+        sj.RESULTS.successful`` is a boolean array under ``vmap``).
+        """
+        return result_item(self.info.get("result", 0))
+
+    @property
+    def stats(self) -> Statistics:
+        """The run's statistics, typed: :class:`~se3jax.Statistics` (from ``info``)."""
+        return Statistics.from_info(self.info)
+
+    @property
+    def message(self) -> str:
+        """The sentence for :attr:`result` (empty on success); one concrete trajectory.
+
+        Raises:
+            ValueError: for a batch of trajectories or under a trace (use
+                :attr:`result` there).
+        """
+        code = self.info.get("result", 0)
+        if not is_concrete(code) or np.ndim(code) != 0:
+            raise ValueError(
+                "Trajectory.message: one concrete trajectory only; for a batch or "
+                "under jit compare Trajectory.result with sj.RESULTS members"
+            )
+        return RESULTS[result_item(code)]
+
+    @property
+    def t0(self) -> Float[Array, ""]:
+        """Start time."""
+        return self.knots[0]
+
+    @property
+    def t1(self) -> Float[Array, ""]:
+        """End time."""
+        return self.knots[self._last_piece() + 1]
+
+
+# One compiled program per evaluation (and shape) when called eagerly, instead
+# of a dispatch per operation.
+def _cubic(c, s):
+    # Value, first and second derivative of c₀ + c₁s + c₂s² + c₃s³ (c: (..., 4, d)).
+    s = s[..., None]
+    x = c[..., 0, :] + s * (c[..., 1, :] + s * (c[..., 2, :] + s * c[..., 3, :]))
+    dx = c[..., 1, :] + s * (2 * c[..., 2, :] + 3 * s * c[..., 3, :])
+    return x, dx, 2 * c[..., 2, :] + 6 * s * c[..., 3, :]
+
+
+def _body(R, x):
+    # Rᵀx: a world vector in body axes.
+    return jnp.sum(R * x[..., :, None], -2)
+
+
+@entry_jit
+def _pose(traj: Trajectory, t):
+    k, xi, _, _, pos = traj._coords(t)
+    g = traj.bases[k] @ exp(xi)
+    if pos is None:
+        return g
+    return g.at[..., :3, 3].set(pos[0])
+
+
+@entry_jit
+def _twist(traj: Trajectory, t):
+    k, xi, dxi, _, pos = traj._coords(t)
+    V = dexp_apply(xi, dxi)
+    if pos is None:
+        return V
+    R = (traj.bases[k] @ exp(xi))[..., :3, :3]
+    return jnp.concatenate([V[..., :3], _body(R, pos[1])], -1)
+
+
+@entry_jit
+def _twist_and_rate(traj: Trajectory, t):
+    k, xi, dxi, ddxi, pos = traj._coords(t)
+    V, Vd = twist_and_rate(xi, dxi, ddxi)
+    if pos is None:
+        return V, Vd
+    # v = Rᵀṗ, v̇ = Rᵀp̈ − ω × v (Ṙ = R ω̂).
+    R = (traj.bases[k] @ exp(xi))[..., :3, :3]
+    w = V[..., :3]
+    v = _body(R, pos[1])
+    vd = _body(R, pos[2]) - cross(w, v)
+    return (
+        jnp.concatenate([w, v], -1),
+        jnp.concatenate([Vd[..., :3], vd], -1),
+    )

@@ -1,0 +1,1 @@
+"""Foundations with no se3jax imports: trace-time checks, compiled entry points, chunked vmap."""

@@ -1,0 +1,132 @@
+"""Matrix-free actions of Φ = dexp, Φ⁻¹ and the SO(3) exponential on vectors.
+
+The solvers' hot path evaluates ``Φ(ξ) η`` at every quadrature point and
+differentiates it (forward mode, 24 tangents per element for Gauss–Newton).
+Forming the 6x6 Φ (as :func:`se3jax.dexp` does) costs a dozen batched 3x3
+matrix products per point, which XLA on CPU runs as many tiny dot kernels;
+written with cross products the same action is ~150 element-wise flops that
+fuse into one loop. The results equal ``dexp(ξ) @ η`` and
+``dexp_inv(ξ) @ η`` to rounding (tested), with the same Taylor branches, so
+they are as grad-safe as the matrix forms.
+
+Conventions as in :mod:`se3jax.lie.se3`: twists ``(ω, v)``, Φ the right
+Jacobian ``[[J_r, 0], [Q_r, J_r]]``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from se3jax.lie import taylor as tl
+
+__all__ = ["cross", "dexp_apply", "dexp_inv_apply", "rotate", "so3_exp_apply"]
+
+_V3 = Float[Array, "*b 3"]
+_V6 = Float[Array, "*b 6"]
+
+
+@jax.jit
+def cross(a: _V3, b: _V3) -> _V3:
+    """``a × b`` over the last axis, broadcasting (fuses into its neighbours).
+
+    As ``roll(a * roll(b) − roll(a) * b)`` (rolls by one component): three
+    rolls and three element-wise operations, fewer operations than
+    ``jnp.cross`` or a component-wise formula, so smaller programs; under a
+    jit so that each shape is traced once. The result is materialised
+    (``optimization_barrier``): a cross product feeds several others, and XLA
+    would otherwise copy its whole operand chain into every consumer's fused
+    kernel (14-22% less machine code for the element Hessians).
+    """
+    a, b = jnp.broadcast_arrays(a, b)
+
+    def roll(x):  # (x₁, x₂, x₀)
+        return jnp.concatenate([x[..., 1:], x[..., :1]], -1)
+
+    return jax.lax.optimization_barrier(roll(a * roll(b) - roll(a) * b))
+
+
+def rotate(R: Float[Array, "*b 3 3"], x: _V3) -> _V3:
+    """``R x`` as a broadcast multiply-sum (a 3x3 dot per point is slow on CPU)."""
+    return jnp.sum(R * x[..., None, :], -1)
+
+
+def so3_exp_apply(w: _V3, x: _V3) -> _V3:
+    """``exp(ŵ) x`` by Rodrigues, without forming the matrix."""
+    F = tl.coefficients(jnp.sum(w * w, -1))
+    wx = cross(w, x)
+    return x + F[..., 0:1] * wx + F[..., 1:2] * cross(w, wx)
+
+
+def _q_apply(w, v, a, c, d, e):
+    # Q_r(ξ) a for Q_r of se3jax.lie.se3._jacobian_parts, term by term:
+    # V̂a, ŴV̂a, V̂Ŵa, ŴV̂Ŵa, Ŵ²V̂a, V̂Ŵ²a, ŴV̂Ŵ²a, Ŵ²V̂Ŵa.
+    va = cross(v, a)
+    wa = cross(w, a)
+    wva = cross(w, va)
+    vwa = cross(v, wa)
+    wvwa = cross(w, vwa)
+    wwva = cross(w, wva)
+    wwa = cross(w, wa)
+    vwwa = cross(v, wwa)
+    wvwwa = cross(w, vwwa)
+    wwvwa = cross(w, wvwa)
+    return (
+        -0.5 * va
+        + c * (wva + vwa - wvwa)
+        - d * (wwva + vwwa - 3 * wvwa)
+        + e * (wvwwa + wwvwa)
+    )
+
+
+def _coefs(w):
+    # (θ², F_2, F_3, F_4, coef_e), each (..., 1): one evaluation of the family.
+    t2 = jnp.sum(w * w, -1)
+    F = tl.coefficients(t2)
+    e = tl.coef_e_from(F)[..., None]
+    return t2[..., None], F[..., 1:2], F[..., 2:3], F[..., 3:4], e
+
+
+def dexp_apply(xi: _V6, eta: _V6) -> _V6:
+    """``Φ(ξ) η`` (equals ``se3jax.dexp(xi) @ eta``); broadcasts over leading axes."""
+    w, v = xi[..., :3], xi[..., 3:]
+    a, u = eta[..., :3], eta[..., 3:]
+    _, b, c, d, e = _coefs(w)
+
+    def jr(x):
+        wx = cross(w, x)
+        return x - b * wx + c * cross(w, wx)
+
+    return jnp.concatenate([jr(a), _q_apply(w, v, a, c, d, e) + jr(u)], -1)
+
+
+def dexp_inv_apply(xi: _V6, eta: _V6) -> _V6:
+    """``Φ(ξ)⁻¹ η`` (equals ``se3jax.dexp_inv(xi) @ eta``): ``Φ⁻¹ = [[J⁻¹, 0], [−J⁻¹QJ⁻¹, J⁻¹]]``."""
+    w, v = xi[..., :3], xi[..., 3:]
+    a, u = eta[..., :3], eta[..., 3:]
+    t2, _, c, d, e = _coefs(w)
+    k = tl.coef_k(t2)
+
+    def jinv(x):
+        wx = cross(w, x)
+        return x + 0.5 * wx + k * cross(w, wx)
+
+    ja = jinv(a)
+    return jnp.concatenate([ja, jinv(u - _q_apply(w, v, ja, c, d, e))], -1)
+
+
+def twist_and_rate(
+    xi: _V6, dxi: _V6, ddxi: _V6
+) -> tuple[Float[Array, "*b 6"], Float[Array, "*b 6"]]:
+    """Body twist ``V = Φ(ξ)ξ̇`` and its rate ``V̇ = Φ(ξ)ξ̈ + DΦ(ξ)[ξ̇]ξ̇``.
+
+    Args:
+        xi, dxi, ddxi: exp-map coordinates and their first two time derivatives,
+            ``(..., 6)`` each.
+
+    Returns:
+        ``(V, V̇)``, ``(..., 6)`` each.
+    """
+    V, dV = jax.jvp(lambda z: dexp_apply(z, dxi), (xi,), (dxi,))
+    return V, dexp_apply(xi, ddxi) + dV
