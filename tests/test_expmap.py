@@ -102,7 +102,7 @@ def test_bi_invariance(chart, seed):
         sj.expmap_spline(left, chart).pose(ts), C @ ref, atol=1e-9
     )
     # Change of body frame: Aᵢ C, twists Ad(C⁻¹) V.
-    AdCi = L.Ad(L.inverse(C))
+    AdCi = L.adjoint(L.inverse(C))
     right = sj.Keyframes(
         kf.poses @ C, kf.times, AdCi @ kf.twist_start, AdCi @ kf.twist_end
     )

@@ -34,9 +34,9 @@ def _dexp_check(xi):
 def _adjoint_check(xi, C):
     Cinv = L.inverse(C)
     return (
-        L.Ad(C) @ xi,
+        L.adjoint(C) @ xi,
         L.vee(C @ L.hat(xi) @ Cinv),
-        L.exp(L.Ad(C) @ xi),
+        L.exp(L.adjoint(C) @ xi),
         C @ L.exp(xi) @ Cinv,
     )
 
@@ -195,6 +195,13 @@ def test_adjoint_identities(xi, C):
     np.testing.assert_allclose(exp_ad, conj_exp, atol=1e-8 * (1 + np.abs(C).max()) ** 2)
 
 
+def test_Ad_is_a_deprecated_alias_of_adjoint():
+    T = L.exp(jnp.array([0.3, -0.2, 0.5, 1.0, 2.0, -1.0]))
+    with pytest.warns(DeprecationWarning, match="adjoint"):
+        old = L.Ad(T)
+    np.testing.assert_array_equal(old, L.adjoint(T))
+
+
 @given(twists(), twists())
 def test_ad_is_lie_bracket(a, b):
     bracket = L.hat(a) @ L.hat(b) - L.hat(b) @ L.hat(a)
@@ -242,7 +249,7 @@ def test_batch_shapes(batch, dtype):
     assert L.log(T).shape == (*batch, 6)
     assert L.dexp(xi).shape == (*batch, 6, 6)
     assert L.dexp_inv(xi).shape == (*batch, 6, 6)
-    assert L.Ad(T).shape == (*batch, 6, 6)
+    assert L.adjoint(T).shape == (*batch, 6, 6)
     assert L.ad(xi).shape == (*batch, 6, 6)
     assert L.inverse(T).shape == (*batch, 4, 4)
     assert L.hat(xi).shape == (*batch, 4, 4)
@@ -270,7 +277,7 @@ def test_jit_and_vmap():
         (L.log, np.zeros((3, 3))),
         (L.log, np.zeros((4, 3))),
         (L.dexp, np.zeros(4)),
-        (L.Ad, np.zeros((6, 6))),
+        (L.adjoint, np.zeros((6, 6))),
         (L.hat, np.zeros(4)),
     ],
 )

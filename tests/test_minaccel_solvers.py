@@ -53,7 +53,7 @@ def test_klein_is_bi_invariant():
         sj.Keyframes(C @ kf.poses, kf.times, kf.twist_start, kf.twist_end), sj.Klein()
     )
     np.testing.assert_allclose(left.pose(ts), C @ ref.pose(ts), atol=1e-7)
-    AdCi = L.Ad(L.inverse(C))
+    AdCi = L.adjoint(L.inverse(C))
     right = _solve_random(
         sj.Keyframes(
             kf.poses @ C, kf.times, AdCi @ kf.twist_start, AdCi @ kf.twist_end
@@ -74,7 +74,7 @@ def test_park_brockett_left_invariant_but_depends_on_body_frame():
         sj.Keyframes(C @ kf.poses, kf.times, kf.twist_start, kf.twist_end), pb
     )
     np.testing.assert_allclose(left.pose(ts), C @ ref.pose(ts), atol=1e-7)
-    AdCi = L.Ad(L.inverse(C))
+    AdCi = L.adjoint(L.inverse(C))
     right = _solve_random(
         sj.Keyframes(
             kf.poses @ C, kf.times, AdCi @ kf.twist_start, AdCi @ kf.twist_end

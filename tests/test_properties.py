@@ -50,7 +50,7 @@ def moved(kf, C, side):
     """C·kf (left) or kf·C with twists Ad(C⁻¹)V (right)."""
     if side == "left":
         return sj.Keyframes(C @ kf.poses, kf.times, kf.twist_start, kf.twist_end)
-    AdCi = L.Ad(L.inverse(C))
+    AdCi = L.adjoint(L.inverse(C))
     return sj.Keyframes(
         kf.poses @ C, kf.times, AdCi @ kf.twist_start, AdCi @ kf.twist_end
     )

@@ -12,12 +12,13 @@ from se3jax.lie.interop import (
     twist_from_jaxlie,
     twist_to_jaxlie,
 )
-from se3jax.lie.se3 import Ad, ad, dexp, dexp_inv, exp, hat, inverse, log, vee
+from se3jax.lie.se3 import Ad, ad, adjoint, dexp, dexp_inv, exp, hat, inverse, log, vee
 from se3jax.lie.so3 import quat_from_matrix, so3_exp, so3_log
 
 __all__ = [
     "Ad",
     "ad",
+    "adjoint",
     "as_matrix",
     "dexp",
     "dexp_inv",

@@ -20,13 +20,26 @@ be returned (``se3jax.lie.to_jaxlie`` / ``from_jaxlie``).
 
 from __future__ import annotations
 
+import warnings
+
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from se3jax.lie import taylor as tl
 from se3jax.lie.so3 import eye_like, skew, so3_exp, so3_log, sq_norm, unskew
 
-__all__ = ["Ad", "ad", "dexp", "dexp_inv", "exp", "hat", "inverse", "log", "vee"]
+__all__ = [
+    "Ad",
+    "ad",
+    "adjoint",
+    "dexp",
+    "dexp_inv",
+    "exp",
+    "hat",
+    "inverse",
+    "log",
+    "vee",
+]
 
 
 def _check_last(x: Array, shapes: tuple[tuple[int, ...], ...], name: str, fn: str):
@@ -138,11 +151,25 @@ def _blocks(a: Array, b: Array, c: Array) -> Array:
     return jnp.concatenate([top, jnp.concatenate([b, c], axis=-1)], axis=-2)
 
 
-def Ad(T: Float[Array, "*b 4 4"]) -> Float[Array, "*b 6 6"]:
-    """Adjoint of a pose, ``Ad_T ξ = vee(T hat(ξ) T⁻¹)``: ``[[R, 0], [p̂R, R]]``."""
-    T = _pose(T, "Ad")
+def adjoint(T: Float[Array, "*b 4 4"]) -> Float[Array, "*b 6 6"]:
+    """Adjoint of a pose, ``Ad_T ξ = vee(T hat(ξ) T⁻¹)``: ``[[R, 0], [p̂R, R]]``.
+
+    Maps body twists in the frame of ``T`` to twists in the frame ``T`` is
+    expressed in. Raises ``ValueError`` if ``T`` is not ``(..., 4, 4)``.
+    """
+    T = _pose(T, "adjoint")
     R, p = T[..., :3, :3], T[..., :3, 3]
     return _blocks(R, skew(p) @ R, R)
+
+
+def Ad(T: Float[Array, "*b 4 4"]) -> Float[Array, "*b 6 6"]:
+    """Deprecated name of :func:`adjoint` (it differed from ``ad`` by case only)."""
+    warnings.warn(
+        "se3jax.lie.Ad is deprecated; use se3jax.lie.adjoint",
+        DeprecationWarning,
+        stacklevel=2,
+    )
+    return adjoint(T)
 
 
 def ad(xi: Float[Array, "*b 6"]) -> Float[Array, "*b 6 6"]:
