@@ -113,7 +113,9 @@ def test_coupled_metric_changes_the_answer():
 def test_every_solver_reaches_the_same_optimum():
     kf = random_keyframes(24, n=3)
     ts = np.linspace(kf.times[0], kf.times[-1], 41)
-    results = {s: _solve_random(kf, sj.ParkBrockett(), s) for s in sj._minaccel.SOLVERS}
+    from se3jax._methods.minaccel import SOLVERS
+
+    results = {s: _solve_random(kf, sj.ParkBrockett(), s) for s in SOLVERS}
     ref = np.asarray(results["newton"].pose(ts))
     for s, tr in results.items():
         assert bool(tr.info["converged"]), s

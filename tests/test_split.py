@@ -165,7 +165,9 @@ def test_split_energy_in_beta(kf, split):
     t = _dense(kf)
     np.testing.assert_allclose(tr2.pose(t), split.pose(t), atol=1e-9)
     e_pos = (tr2.info["energy"] - split.info["energy"]) / 2.0
-    _, e_ref = sj._split.position_spline(kf)
+    from se3jax._methods.split import position_spline
+
+    _, e_ref = position_spline(kf)
     np.testing.assert_allclose(e_pos, e_ref, rtol=1e-10)
 
 

@@ -32,6 +32,7 @@ from se3jax._methods.pointjac import point_jacobian
 from se3jax._model.metrics import Klein, Metric, ParkBrockett
 from se3jax._model.ragged import num_valid
 from se3jax._model.trajectory import Trajectory
+from se3jax._util.tracing import reverse_mode
 from se3jax.lie.phi import (
     cross,
     dexp_apply,
@@ -107,9 +108,8 @@ def _ymap_curvature(delta, V1, gy, P0, P1, C):
     the mixed derivative along δ₀ = u, δ₁ = w is ``DΦ⁻¹(−Δ)[Φ(Δ)⁻¹w] u``
     (DΦ⁻¹(t)[a]: the derivative of Φ(·)⁻¹ at t along a). Each is contracted
     with ``q = ∂(gy · y)/∂Δ'`` through ``K(t, q) = ∂(Φ(t)⁻ᵀq)/∂t`` at t = ±Δ (6x6), and
-    polarised where both directions act on the same node. (Forward-over-reverse
-    through the 4x4 log and exp, 24 directions, took 42% of the element
-    Hessian's run time.)
+    polarised where both directions act on the same node, so that no matrix
+    log or exp is differentiated twice.
 
     Args:
         delta: ``(6,)`` Δ = log(g_k⁻¹ g_{k+1}).
@@ -297,6 +297,7 @@ class HermiteScheme:
             J, r = d.on * J, d.on * r
         return J, r
 
+    @reverse_mode()
     def energy_hessian(
         self, local, d: HermiteData, metric: Metric, mixed: bool = False
     ):

@@ -359,8 +359,8 @@ def min_accel(
         certify: compute the inertia of the exact Hessian at the solution
             (``info["inertia"]``, ``info["is_minimum"]``; static; default
             False). Newton reports them always; for the other solvers they
-            cost one exact-Hessian evaluation, a program several times the
-            size of the default solve (BENCHMARKS.md).
+            cost one exact-Hessian evaluation, a program larger than the
+            default solve.
         checks: how bad input *values* are reported (static; see
             docs/validation.md): ``"raise"`` (default) raises ``ValueError`` for
             concrete input and stages ``equinox.branched_error_if`` for traced

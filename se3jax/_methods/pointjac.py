@@ -2,16 +2,11 @@
 
 Gauss–Newton's linearisation evaluates it at every quadrature point of every
 element (``HermiteScheme.residual_jacobian``), so it is the solver's hot path.
-Forward mode through ``twist_and_rate`` (18 tangents, six of them second
-order through Φ's cross-product chains) cost 25k flops per point; this closed
-form needs Φ and three of its directional derivatives as 6x6 matrices (one
-second-order and one first-order jvp, each along a single direction) and a
-few 6x6 products: 15k flops. With the 18 x 24 element map in closed form too,
-the linearisation is 1.35-1.5x faster (B = 64, n = 5, then with four
-quadrature points per step: 3.1 → 2.2-2.3 ms per problem at m = 16,
-0.81 → 0.56 ms at m = 4) and the solve 1.4-1.7x
-(BENCHMARKS.md, "Gauss–Newton hot path"); the same J to rounding, tested
-against forward mode in ``tests/test_phi.py``.
+Instead of forward mode through ``twist_and_rate`` (18 tangents, six of them
+second order through Φ's cross-product chains), the closed form needs Φ and
+three of its directional derivatives as 6x6 matrices (one second-order and
+one first-order jvp, each along a single direction) and a few 6x6 products.
+It equals forward mode to rounding (``tests/test_phi.py``).
 
 Conventions as in :mod:`se3jax.lie.phi`: twists ``(ω, v)``, Φ the right Jacobian,
 ``ad_X Y = [X, Y]``.

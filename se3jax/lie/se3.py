@@ -11,8 +11,7 @@ Why not jaxlie underneath: jaxlie stores rotations as quaternions and orders its
 tangent ``(v, ω)``; our contract is matrices and ``(ω, v)``, and the minimum-
 acceleration solver needs closed-form right Jacobians, their inverses and their
 directional derivatives with dtype-aware Taylor branches, which jaxlie does not
-provide (its Jacobians are obtained by autodiff, several times slower on our hot
-path), and its small-angle branch of exp takes ``V ≈ R`` below |ω| = 1e-5 (an
+provide (its Jacobians are obtained by autodiff), and its small-angle branch of exp takes ``V ≈ R`` below |ω| = 1e-5 (an
 O(|ω||v|) error: the ω̂ coefficient of V is ½, not 1). jaxlie is used at the
 boundary only: ``SE3`` objects are accepted and can
 be returned (``se3jax.lie.to_jaxlie`` / ``from_jaxlie``).
