@@ -15,7 +15,6 @@ from strategies import twists
 
 import se3jax as sj
 from se3jax import lie as L
-from se3jax._util.tracing import reverse_mode
 from se3jax.lie import phi as P
 
 jax.config.update("jax_enable_x64", True)
@@ -77,31 +76,6 @@ def test_broadcasting():
     assert out.shape == (3, 1, 6)
     for i in range(3):
         np.testing.assert_allclose(out[i, 0], L.dexp(xs[i]) @ eta, atol=1e-13)
-
-
-@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
-def test_reverse_mode_cross_is_the_same_function(dtype):
-    # Inside reverse_mode the cross product is traced in another form; its
-    # values and first and second derivatives must not change.
-    rng = np.random.default_rng(4)
-    a, b = (jnp.asarray(rng.normal(size=(4, 3)), dtype) for _ in range(2))
-
-    def f(a, b):
-        return jnp.sum(jnp.sin(P.cross(a, P.cross(a, b))))
-
-    @reverse_mode()
-    def g(a, b):
-        return f(a, b)
-
-    atol = 10 * float(jnp.finfo(dtype).eps)
-    np.testing.assert_allclose(g(a, b), f(a, b), atol=atol)
-    np.testing.assert_allclose(
-        jax.grad(g, (0, 1))(a, b), jax.grad(f, (0, 1))(a, b), atol=atol
-    )
-    np.testing.assert_allclose(jax.hessian(g)(a, b), _hessian(f)(a, b), atol=100 * atol)
-    np.testing.assert_allclose(
-        g(a, b), jnp.sum(jnp.sin(jnp.cross(a, jnp.cross(a, b)))), atol=atol
-    )
 
 
 @pytest.mark.parametrize("theta", [0.0, 1e-8, np.pi - 1e-6, np.pi])

@@ -32,7 +32,6 @@ from se3jax._methods.pointjac import point_jacobian
 from se3jax._model.metrics import Klein, Metric, ParkBrockett
 from se3jax._model.ragged import num_valid
 from se3jax._model.trajectory import Trajectory
-from se3jax._util.tracing import reverse_mode
 from se3jax.lie.phi import (
     cross,
     dexp_apply,
@@ -297,7 +296,6 @@ class HermiteScheme:
             J, r = d.on * J, d.on * r
         return J, r
 
-    @reverse_mode()
     def energy_hessian(
         self, local, d: HermiteData, metric: Metric, mixed: bool = False
     ):

@@ -32,7 +32,6 @@ from se3jax._methods.hermite import (
     past_last,
 )
 from se3jax._model.ragged import num_valid
-from se3jax._util.tracing import reverse_mode
 from se3jax.lie import taylor as tl
 from se3jax.lie.phi import cross, rotate, so3_exp_apply
 from se3jax.lie.so3 import quat_exp, quat_log, quat_mul, skew, so3_exp, so3_log, unskew
@@ -239,7 +238,6 @@ class SO3HermiteScheme:
         wq = h * jnp.asarray(self.w, h.dtype)
         return jnp.sum(wq * jnp.einsum("qi,ij,qj->q", A, J.astype(A.dtype), A))
 
-    @reverse_mode()
     def energy_hessian(self, local, d: HermiteData, metric, mixed: bool = False):
         """Energy, gradient and exact Hessian in the node increments at x = 0.
 

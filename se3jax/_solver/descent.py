@@ -32,7 +32,6 @@ from jaxtyping import Array, Bool, Float
 
 from se3jax._linalg.operator import BandedOperator
 from se3jax._solver.results import RESULTS
-from se3jax._util.tracing import reverse_mode
 
 __all__ = [
     "RESULTS",
@@ -159,14 +158,12 @@ def newton_linearize(
         return p.scheme.element_energy(p.scheme.retract_local(loc, x), h, p.metric)
 
     z = _zeros_local(p, E, _dtype(p))
-    with reverse_mode():
-        e_val, gl = jax.vmap(jax.value_and_grad(en))(z, local, p.h)
-        gl = gl.reshape(E, -1)
-        if with_hessian:
-            H = jax.vmap(jax.hessian(en))(z, local, p.h)
-            H = H.reshape(E, gl.shape[1], -1)
-        else:
-            H = jnp.zeros((E, gl.shape[1], gl.shape[1]), gl.dtype)
+    e_val, gl = jax.vmap(jax.value_and_grad(en))(z, local, p.h)
+    gl = gl.reshape(E, -1)
+    if with_hessian:
+        H = jax.vmap(jax.hessian(en))(z, local, p.h).reshape(E, gl.shape[1], -1)
+    else:
+        H = jnp.zeros((E, gl.shape[1], gl.shape[1]), gl.dtype)
     return assemble(p, jnp.sum(e_val), H, gl, num_nodes)
 
 

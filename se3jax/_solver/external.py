@@ -21,7 +21,6 @@ import jax.numpy as jnp
 import optax
 
 from se3jax._solver.descent import Problem, energy, gn_linearize, windows
-from se3jax._util.tracing import reverse_mode
 
 __all__ = ["REFRESH", "solve_external"]
 
@@ -29,7 +28,6 @@ __all__ = ["REFRESH", "solve_external"]
 REFRESH = 20
 
 
-@reverse_mode()
 def solve_external(
     p: Problem,
     state0,

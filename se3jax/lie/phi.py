@@ -17,49 +17,19 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import Array, Float
 
-from se3jax._util.tracing import in_reverse_mode
 from se3jax.lie import taylor as tl
 
-__all__ = [
-    "cross",
-    "dexp_apply",
-    "dexp_inv_apply",
-    "rotate",
-    "so3_exp_apply",
-]
+__all__ = ["cross", "dexp_apply", "dexp_inv_apply", "rotate", "so3_exp_apply"]
 
 _V3 = Float[Array, "*b 3"]
 _V6 = Float[Array, "*b 6"]
 
 
-def _roll(x):  # (x₁, x₂, x₀)
-    return jnp.concatenate([x[..., 1:], x[..., :1]], -1)
-
-
-# The same shuffle as a product with a permutation matrix and a sum.
-_P = np.eye(3)[[1, 2, 0]]
-
-
-def _roll_by_sum(x):
-    return jnp.sum(jnp.asarray(_P, x.dtype) * x[..., None, :], -1)
-
-
 @jax.jit
-def _cross_rolled(a: _V3, b: _V3) -> _V3:
-    return jax.lax.optimization_barrier(_roll(a * _roll(b) - _roll(a) * b))
-
-
-@jax.jit
-def _cross_summed(a: _V3, b: _V3) -> _V3:
-    r = _roll_by_sum
-    return r(a * r(b) - r(a) * b)
-
-
 def cross(a: _V3, b: _V3) -> _V3:
-    """``a × b`` over the last axis, broadcasting.
+    """``a × b`` over the last axis, broadcasting (fuses into its neighbours).
 
     As ``roll(a * roll(b) − roll(a) * b)`` (rolls by one component): three
     rolls and three element-wise operations, fewer operations than
@@ -68,18 +38,13 @@ def cross(a: _V3, b: _V3) -> _V3:
     (``optimization_barrier``): a cross product feeds several others, and XLA
     would otherwise copy its whole operand chain into every consumer's fused
     kernel.
-
-    Traced for reverse mode (``se3jax._util.tracing.reverse_mode``), the rolls
-    are products with a permutation matrix and sums: the slices of a roll
-    transpose into ``pad`` operations, each of which XLA compiles into a
-    kernel of its own with its operand chain, where sums transpose into
-    broadcasts. A smaller program for a little more arithmetic; the same
-    values.
     """
     a, b = jnp.broadcast_arrays(a, b)
-    if in_reverse_mode():
-        return _cross_summed(a, b)
-    return _cross_rolled(a, b)
+
+    def roll(x):  # (x₁, x₂, x₀)
+        return jnp.concatenate([x[..., 1:], x[..., :1]], -1)
+
+    return jax.lax.optimization_barrier(roll(a * roll(b) - roll(a) * b))
 
 
 def rotate(R: Float[Array, "*b 3 3"], x: _V3) -> _V3:
