@@ -15,7 +15,8 @@ table; the gradient case 5 is ``scripts/benchmark_batching.py``):
 3. Accuracy against time: se3jax at several m against the paper's approach,
    a collocation BVP on the Euler–Lagrange equations (scipy ``solve_bvp``, at
    several tolerances), per problem on the same problem set; a PNG plot.
-4. Klein (Newton) and a coupled ``LeftInvariant`` metric at the default m.
+4. Klein (decoupled, the default, and coupled Newton) and a coupled ``LeftInvariant``
+   metric at the default m.
 6. Memory of a batch of 1024 (n = 5, default m): XLA's buffers and the
    process's peak resident set.
 7. Solvers on one problem: banded Gauss–Newton against the dense jaxopt
@@ -352,22 +353,36 @@ def coupled_metric():
 def case_metrics(quick, repeats):
     rows = []
     n = 3 if quick else 5
-    for label, metric, solver, cap in (
-        ("Klein, newton", sj.Klein(), "newton", None),
-        ("coupled LeftInvariant, gauss-newton", coupled_metric(), "gauss-newton", None),
+    for label, metric, solver, cap, decouple in (
+        ("Klein, decoupled (default)", sj.Klein(), None, None, None),
+        ("Klein, coupled newton", sj.Klein(), "newton", None, False),
+        (
+            "coupled LeftInvariant, gauss-newton",
+            coupled_metric(),
+            "gauss-newton",
+            None,
+            None,
+        ),
         (
             "coupled LeftInvariant, gauss-newton, max_iters 200",
             coupled_metric(),
             "gauss-newton",
             200,
+            None,
         ),
-        ("ParkBrockett, gauss-newton", sj.ParkBrockett(), "gauss-newton", None),
+        ("ParkBrockett, gauss-newton", sj.ParkBrockett(), "gauss-newton", None, None),
     ):
-        fn = min_accel_fn(metric=metric, solver=solver, max_iters=cap)
+        fn = min_accel_fn(
+            metric=metric, solver=solver, max_iters=cap, decouple=decouple
+        )
         # The coupled W is Gauss–Newton's slow (large-residual) case: the
         # reference gets iterations enough to converge.
         fine = min_accel_fn(
-            m=32, metric=metric, solver=solver, max_iters=METRIC_REF_ITERS
+            m=32,
+            metric=metric,
+            solver=solver,
+            max_iters=METRIC_REF_ITERS,
+            decouple=decouple,
         )
         for B in (1, 8) if quick else (1, 64):
             kf, _ = keyframe_batch(B, n, seed=500)

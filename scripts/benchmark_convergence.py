@@ -13,7 +13,9 @@ hermite elements, ``certify=False``, default tolerance and cap (50):
 - Park–Brockett (the default, solved split) at each m of ``--pb-ms``;
 - a coupled ``LeftInvariant`` W with an arbitrary rotation–translation
   coupling (``benchmark.coupled_metric``, condition number 10), at m = 4;
-- the Klein form (Newton, the default for it) at each m of ``--klein-ms``.
+- the Klein form solved coupled (``decouple=False``, Newton) at each m of
+  ``--klein-ms`` (decoupled, the default, its iterations are the Park–Brockett
+  rotation's).
 
 For each: the largest and mean iteration count over the sets (one
 ``jit(vmap)`` batch), the mean number of linearisations, and how many
@@ -59,17 +61,19 @@ def keyframes(sets: int):
     return kfs, jax.tree.map(lambda *a: jnp.stack(a), *kfs)
 
 
-def info_fn(metric, m):
+def info_fn(metric, m, decouple=None):
     def fn(kf):
-        info = sj.min_accel(kf, metric, samples_per_segment=m, certify=False).info
+        info = sj.min_accel(
+            kf, metric, samples_per_segment=m, certify=False, decouple=decouple
+        ).info
         return info["iterations"], info["evaluations"], info["converged"]
 
     return fn
 
 
-def iterations(metric, m, batch):
+def iterations(metric, m, batch, decouple=None):
     its, evals, conv = (
-        np.asarray(x) for x in jax.jit(jax.vmap(info_fn(metric, m)))(batch)
+        np.asarray(x) for x in jax.jit(jax.vmap(info_fn(metric, m, decouple)))(batch)
     )
     return {
         "max": int(its.max()),
@@ -112,7 +116,9 @@ def main(argv=None):
             ("Park–Brockett (split)", m, iterations(sj.ParkBrockett(), m, batch))
         )
     for m in ms(a.klein_ms):
-        rows.append(("Klein (Newton)", m, iterations(sj.Klein(), m, batch)))
+        rows.append(
+            ("Klein (coupled Newton)", m, iterations(sj.Klein(), m, batch, False))
+        )
     if not a.no_hard:
         rows.append(
             ("arbitrary coupled W (cond 10)", 4, iterations(coupled_metric(), 4, batch))
@@ -129,7 +135,7 @@ def main(argv=None):
         + "`.",
         "",
         f"{a.sets} random spatial sets (n = 5, end twists), float64, hermite, "
-        "default solver (Gauss–Newton; Newton for Klein), tolerance and cap (50). Iterations: "
+        "default solver (Gauss–Newton; Newton for Klein, solved coupled), tolerance and cap (50). Iterations: "
         "accepted steps; linearisations: evaluations of the element kernel "
         "(trials included).",
         "",

@@ -23,6 +23,18 @@ def fd5(f, eps=1e-3):
     return (8 * (f(eps) - f(-eps)) - (f(2 * eps) - f(-2 * eps))) / (12 * eps)
 
 
+def assert_matches_fd(label, checks, rtol=1e-5):
+    """Each ``(name, implicit, fd)`` agrees to ``rtol`` of itself or of 1% of the largest."""
+    scale = max(abs(float(fd)) for _, _, fd in checks)
+    for name, ad, fd in checks:
+        print(f"{label} {name:16s} implicit {float(ad): .10e}  fd {float(fd): .10e}")
+        assert abs(float(ad) - float(fd)) <= rtol * max(abs(float(fd)), 1e-2 * scale), (
+            name,
+            float(ad),
+            float(fd),
+        )
+
+
 @functools.cache
 def problem(dtype=np.float64):
     kf = random_keyframes(11, n=4, dtype=dtype)

@@ -19,8 +19,8 @@ import se3jax as sj
 
 SAMPLES = 23  # per member, across its own range and a little beyond
 WIDE = (2, 8, 9)  # keyframe counts a batch draws from, padded to 9
-NARROW = (2, 4, 5)  # for the costlier compilations (float32, fd)
-SHORT = (2, 3)  # one segment padded by one keyframe, and no padding
+NARROW = (2, 4, 5)  # for the costlier compilations (float32)
+SHORT = (2, 3)  # one segment padded by one keyframe, and no padding (the costliest)
 
 
 def ragged_sets(count, lengths, twists=True, dtype=np.float64, seed=0):

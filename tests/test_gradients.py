@@ -13,7 +13,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from gradcheck import XI, fd5, loss_fns, perturbations, problem, sampled_loss
+from gradcheck import (
+    XI,
+    assert_matches_fd,
+    fd5,
+    loss_fns,
+    perturbations,
+    problem,
+    sampled_loss,
+)
 
 import se3jax as sj
 
@@ -32,14 +40,7 @@ def test_min_accel_gradients_match_finite_differences(scheme):
     ]
     for name, pick, perturbed in perturbations(kf):
         checks.append((name, pick(gk), fd5(lambda e, p=perturbed: L(p(e), metric))))
-    scale = max(abs(float(fd)) for _, _, fd in checks)
-    for name, ad, fd in checks:
-        print(f"{scheme} {name:16s} implicit {float(ad): .10e}  fd {float(fd): .10e}")
-        assert abs(float(ad) - float(fd)) <= 1e-5 * max(abs(float(fd)), 1e-2 * scale), (
-            name,
-            float(ad),
-            float(fd),
-        )
+    assert_matches_fd(scheme, checks)
 
 
 def test_forward_mode_through_a_certified_solve_matches_reverse_mode(monkeypatch):

@@ -1,11 +1,19 @@
-"""Gradients through min_accel under a coupled metric, and through the closed-form methods
-(expmap_spline, geodesic_path), against finite differences (tests/gradcheck.py)."""
+"""Gradients through min_accel under a coupled metric and the Klein form, and through the
+closed-form methods (expmap_spline, geodesic_path), against finite differences
+(tests/gradcheck.py)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from gradcheck import fd5, perturbations, problem, sampled_loss
+from gradcheck import (
+    assert_matches_fd,
+    fd5,
+    loss_fns,
+    perturbations,
+    problem,
+    sampled_loss,
+)
 
 import se3jax as sj
 
@@ -31,6 +39,20 @@ def test_min_accel_gradient_wrt_coupled_metric():
     fd = float(fd5(lambda e: value_and_grad(W0 + e * dW)[0][0]))
     print(f"dW: implicit {ad:.10e} fd {fd:.10e}")
     assert abs(ad - fd) <= 1e-5 * abs(fd)
+
+
+def test_klein_gradients_match_finite_differences():
+    # The decoupled solve (rotation cubic, one banded solve) differentiated by
+    # the implicit rule of the SE(3) stationarity conditions: keyframe times,
+    # end twists and poses, the Klein energy included in the loss.
+    kf, _ = problem()
+    L, G = loss_fns("hermite", "klein")
+    gk, _ = G(kf, sj.Klein())
+    checks = [
+        (name, pick(gk), fd5(lambda e, p=perturbed: L(p(e), sj.Klein())))
+        for name, pick, perturbed in perturbations(kf)
+    ]
+    assert_matches_fd("klein", checks)
 
 
 @pytest.mark.parametrize("method", ["expmap-global", "expmap-local", "geodesic"])

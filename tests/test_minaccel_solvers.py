@@ -13,7 +13,8 @@ L = sj.lie
 
 
 def test_klein_stationary_planar_rotation():
-    # m = 4: the Klein program of test_klein_is_bi_invariant (n = 3, m = 4).
+    # Coupled Newton, m = 4: the program of
+    # test_klein_decoupled_is_the_coupled_stationary_curve (n = 3, m = 4).
     tr = paper_solve("hermite", 4, metric="klein", solver="newton")
     info = tr.info
     assert bool(info["converged"])
@@ -28,9 +29,11 @@ def test_klein_stationary_planar_rotation():
 
 
 def test_minimisers_refuse_klein():
+    # Coupled, the Klein energy is the problem: a minimiser cannot find its
+    # saddle. (Decoupled, the default, they minimise the rotation's energy.)
     for solver in ("gauss-newton", "lbfgs", "jaxopt-lm"):
-        with pytest.raises(ValueError, match="solver='newton'"):
-            sj.min_accel(paper_keyframes(), sj.Klein(), solver=solver)
+        with pytest.raises(ValueError, match=r"solver='newton'.*decoupled"):
+            sj.min_accel(paper_keyframes(), sj.Klein(), solver=solver, decouple=False)
 
 
 def _random_C(seed):
@@ -38,8 +41,41 @@ def _random_C(seed):
     return np.asarray(L.exp(np.concatenate([rng.normal(size=3), rng.normal(size=3)])))
 
 
-def _solve_random(kf, metric, solver=None):
-    return sj.min_accel(kf, metric, samples_per_segment=4, solver=solver, certify=False)
+def _solve_random(kf, metric, solver=None, decouple=None):
+    return sj.min_accel(
+        kf,
+        metric,
+        samples_per_segment=4,
+        solver=solver,
+        certify=False,
+        decouple=decouple,
+    )
+
+
+@pytest.mark.slow
+def test_klein_decoupled_is_the_coupled_stationary_curve():
+    # se3jax/_methods/dual.py: the Klein form's discrete stationary curve is
+    # the rotation's cubic and one banded solve with its Hessian; the coupled
+    # Newton solve of the SE(3) problem (decouple=False) finds it another
+    # way. The programs of test_klein_stationary_planar_rotation (coupled) and
+    # test_klein_is_bi_invariant (decoupled), on a spatial problem.
+    kf = random_keyframes(23, n=3)
+    a = _solve_random(kf, sj.Klein())
+    b = _solve_random(kf, sj.Klein(), solver="newton", decouple=False)
+    assert a.method == "min_accel-split" and b.method == "min_accel-hermite"
+    assert bool(a.info["converged"]) and bool(b.info["converged"])
+    assert a.result == sj.RESULTS.successful  # the saddle asked for
+    span = float(kf.times[-1] - kf.times[0])
+    t = jnp.linspace(kf.times[0] - 0.05 * span, kf.times[-1] + 0.05 * span, 97)
+    P, Pb = a.pose(t), b.pose(t)
+    np.testing.assert_allclose(P, Pb, atol=1e-8 * (1 + float(jnp.max(jnp.abs(Pb)))))
+    V, Vb = a.twist(t), b.twist(t)
+    np.testing.assert_allclose(V, Vb, atol=1e-7 * (1 + float(jnp.max(jnp.abs(Vb)))))
+    np.testing.assert_allclose(a.info["energy"], b.info["energy"], rtol=1e-9)
+    # A saddle: as many negative as positive eigenvalues, none zero.
+    np.testing.assert_array_equal(a.info["inertia"], b.info["inertia"])
+    n_pos, n_neg, n_zero = np.asarray(a.info["inertia"])
+    assert n_pos == n_neg > 0 and n_zero == 0 and not bool(a.info["is_minimum"])
 
 
 @pytest.mark.slow

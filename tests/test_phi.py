@@ -182,10 +182,10 @@ def test_structured_jacobian_is_exact(metric, dtype, steps):
 @pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
 def test_element_map_curvature_is_exact(dtype):
     # energy_hessian's second derivative of x → y = (Δ', V₀', m₁') in closed
-    # form (_ymap_curvature) against autodiff through the matrix log, on
+    # form (ymap_curvature) against autodiff through the matrix log, on
     # its own: in the element Hessian it is a fraction of MᵀHyM. Angles 0,
     # below the Taylor thresholds, generic, near π.
-    from se3jax._methods.hermite import _element_map, _ymap_curvature
+    from se3jax._methods.hermite import _element_map, ymap_curvature
     from se3jax.lie.se3 import exp, inverse, log
 
     rng = np.random.default_rng(4)
@@ -214,7 +214,7 @@ def test_element_map_curvature_is_exact(dtype):
     def closed(a0, rel, V, gy):
         g0 = exp(a0)
         delta, _, P0, P1, C = _element_map(jnp.stack([g0, g0 @ exp(rel)]), V)
-        return _ymap_curvature(delta, V[1], gy, P0, P1, C)
+        return ymap_curvature(delta, V[1], gy, P0, P1, C)
 
     args = [jnp.asarray(x, dtype) for x in (a0, rel, V, gy)]
     H_ref = jax.jit(jax.vmap(ref))(*args)

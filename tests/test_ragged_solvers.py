@@ -1,18 +1,20 @@
 """Ragged batches through min_accel with the fd scheme (certified) and Newton
 (Klein): a padded member's result, inertia included, equals its own unpadded
 solve (fixtures: tests/ragged.py). Each distinct keyframe count is a
-compilation of a whole solver, so these batches draw from few lengths.
+compilation of a whole solver, so these batches draw from few lengths (the
+certified fd solve, the costliest, from two: one segment padded by one
+keyframe, and none).
 """
 
 import pytest
-from ragged import NARROW, compare_with_individual, ragged_sets
+from ragged import SHORT, compare_with_individual, ragged_sets
 
 import se3jax as sj
 
 
 @pytest.mark.slow
 def test_min_accel_fd_ragged():
-    sets = ragged_sets(24, NARROW, twists=False, seed=2)
+    sets = ragged_sets(24, SHORT, twists=False, seed=2)
     worst = compare_with_individual(
         sets,
         lambda k: sj.min_accel(k, scheme="fd", samples_per_segment=8, certify=True),

@@ -100,8 +100,9 @@ def test_product_metric_rotation_converges(kf):
 
 
 def test_decouple_refused_without_a_product_metric(kf):
+    coupled = sj.LeftInvariant(np.diag([1.0, 2.0, 3.0, 1.0, 1.0, 1.0]))
     with pytest.raises(ValueError, match="decouple=True needs a product metric"):
-        sj.min_accel(kf, sj.Klein(), decouple=True)
+        sj.min_accel(kf, coupled, decouple=True)
     with pytest.raises(ValueError, match="decouple=True"):
         sj.min_accel(kf, scheme="fd", decouple=True)
     with pytest.raises(ValueError, match="J must have shape"):

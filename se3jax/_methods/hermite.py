@@ -97,7 +97,7 @@ def _element_map(g, V):
     return delta, m1, P0, P1, jax.vmap(C, out_axes=1)(eye)
 
 
-def _ymap_curvature(delta, V1, gy, P0, P1, C):
+def ymap_curvature(delta, V1, gy, P0, P1, C, inv_apply=dexp_inv_apply):
     """``∇²(gy · y(x))`` at x = 0 for the element map x → y = (Δ', V₀', m₁'), closed form.
 
     ``Δ' = log(exp(−δ₀) exp(Δ) exp(δ₁))`` and ``m₁' = Φ(Δ')⁻¹(V₁ + dV₁)``
@@ -110,22 +110,27 @@ def _ymap_curvature(delta, V1, gy, P0, P1, C):
     polarised where both directions act on the same node, so that no matrix
     log or exp is differentiated twice.
 
+    The same on SO(3) (d = 3, ``inv_apply`` the action of ``J_r⁻¹``): the
+    formulas hold for any Lie group's right-Jacobian inverse.
+
     Args:
-        delta: ``(6,)`` Δ = log(g_k⁻¹ g_{k+1}).
-        V1: ``(6,)`` twist of node k+1.
-        gy: ``(18,)`` gradient in y = (Δ, V₀, m₁).
-        P0, P1: ``Φ(−Δ)⁻¹``, ``Φ(Δ)⁻¹`` (6x6).
-        C: ``∂m₁/∂Δ`` (6x6), m₁ = Φ(Δ)⁻¹V₁.
+        delta: ``(d,)`` Δ = log(g_k⁻¹ g_{k+1}), d = 6 (or 3 on SO(3)).
+        V1: ``(d,)`` twist of node k+1.
+        gy: ``(3d,)`` gradient in y = (Δ, V₀, m₁).
+        P0, P1: ``Φ(−Δ)⁻¹``, ``Φ(Δ)⁻¹`` (d x d).
+        C: ``∂m₁/∂Δ`` (d x d), m₁ = Φ(Δ)⁻¹V₁.
+        inv_apply: ``inv_apply(t, v) = Φ(t)⁻¹v``, broadcasting.
 
     Returns:
-        ``(24, 24)``, variables ``(δ_k, dV_k, δ_{k+1}, dV_{k+1})``.
+        ``(4d, 4d)``, variables ``(δ_k, dV_k, δ_{k+1}, dV_{k+1})``.
     """
-    eye = jnp.eye(6, dtype=delta.dtype)
+    d = delta.shape[-1]
+    eye = jnp.eye(d, dtype=delta.dtype)
 
-    def K(t, v):  # ∂(Φ(t)⁻ᵀv)/∂t (rows of dexp_inv_apply(t, I): Φ(t)⁻¹e_j)
-        return jax.jacfwd(lambda s: dexp_inv_apply(s, eye) @ v)(t)
+    def K(t, v):  # ∂(Φ(t)⁻ᵀv)/∂t (rows of inv_apply(t, I): Φ(t)⁻¹e_j)
+        return jax.jacfwd(lambda s: inv_apply(s, eye) @ v)(t)
 
-    g_d, g_m = gy[:6], gy[12:]
+    g_d, g_m = gy[:d], gy[2 * d :]
     q = g_d + C.T @ g_m  # ∂(gy · y)/∂Δ'
     # The three contractions K(Δ, q), K(−Δ, q), K(Δ, g_m) as one batched call.
     Kp, Km, Kg = jax.vmap(K)(jnp.stack([delta, -delta, delta]), jnp.stack([q, q, g_m]))
@@ -133,16 +138,16 @@ def _ymap_curvature(delta, V1, gy, P0, P1, C):
     B0 = -(Km @ P0).T
     Mx = Km @ P1  # rows δ₀, columns δ₁
     Jd = jnp.concatenate([-P0, P1], 1)  # ∂Δ'/∂(δ₀, δ₁)
-    H_psi = jax.hessian(lambda t: g_m @ dexp_inv_apply(t, V1))(delta)
+    H_psi = jax.hessian(lambda t: g_m @ inv_apply(t, V1))(delta)
     Hd = Jd.T @ H_psi @ Jd + jnp.block(
         [[0.5 * (B0 + B0.T), Mx], [Mx.T, 0.5 * (B1 + B1.T)]]
     )
     Cv = Kg @ Jd  # rows dV₁, columns (δ₀, δ₁)
-    H = jnp.zeros((24, 24), Hd.dtype)
-    idx = np.r_[0:6, 12:18]
+    H = jnp.zeros((4 * d, 4 * d), Hd.dtype)
+    idx = np.r_[0:d, 2 * d : 3 * d]
     H = H.at[np.ix_(idx, idx)].set(Hd)
-    H = H.at[18:24, idx].set(Cv)
-    return H.at[idx, 18:24].set(Cv.T)
+    H = H.at[3 * d :, idx].set(Cv)
+    return H.at[idx, 3 * d :].set(Cv.T)
 
 
 class HermiteScheme:
@@ -304,7 +309,7 @@ class HermiteScheme:
         Equal to ``jax.hessian`` of :meth:`element_energy` after
         ``retract_local`` (tested), at a fraction of the cost, by the chain
         rule through the element's structure: x → y = (Δ, V₀, m₁) (first and
-        second order in closed form, :func:`_ymap_curvature`; no matrix log
+        second order in closed form, :func:`ymap_curvature`; no matrix log
         is differentiated), y → z = (ξ, ξ̇, ξ̈) at each
         point (the Hermite basis, scalars), and the point density
         ``f(z) = ⟨A, A⟩_W``. Since ``A = Φ(ξ)ξ̈ + c(ξ, ξ̇)`` is affine in ξ̈,
@@ -390,7 +395,7 @@ class HermiteScheme:
             bq,
             Hq.reshape(-1, 3, 6, 3, 6),
         ).reshape(18, 18)
-        Hx = M.T @ Hy @ M + _ymap_curvature(delta, V[1], gy, P0, P1, C)
+        Hx = M.T @ Hy @ M + ymap_curvature(delta, V[1], gy, P0, P1, C)
         gx = M.T @ gy
         on = 1 if d.on is None else d.on
         if not mixed:

@@ -18,6 +18,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from se3jax._linalg.operator import BandedOperator
+from se3jax._methods.dual import klein_run
 from se3jax._methods.expmap import local_chart_spline
 from se3jax._methods.fd import FDScheme
 from se3jax._methods.hermite import HermiteScheme
@@ -128,17 +129,15 @@ def _rounding_energy(kf, metric: Metric, t_nodes):
     return (kf.times[-1] - kf.times[0]) * _abs_metric(metric).inner(a, a)
 
 
-def _check_metric(metric: Metric, solver: str) -> None:
-    if not isinstance(metric, Metric):
-        raise ValueError(
-            f"min_accel: metric must be a se3jax metric (ParkBrockett, Klein, "
-            f"LeftInvariant), got {type(metric).__name__}"
-        )
-    if solver in MINIMISERS and (isinstance(metric, Klein) or metric.definite is False):
+def _check_metric(metric: Metric, solver: str, decoupled: bool) -> None:
+    indefinite = isinstance(metric, Klein) or metric.definite is False
+    if solver in MINIMISERS and indefinite and not decoupled:
         raise ValueError(
             f"min_accel: solver={solver!r} minimises the energy, but the {type(metric).__name__} "
             "form is indefinite: its critical curves are saddles, not minima. Use "
-            "solver='newton', which finds stationary points (∇J = 0)."
+            "solver='newton', which finds stationary points (∇J = 0), or for "
+            "the Klein form the decoupled solve (decouple=None or True, "
+            "scheme='hermite')."
         )
 
 
@@ -203,6 +202,7 @@ def _solve_impl(
     history_len,
     certify,
     batch_chunk=None,
+    dual=False,
 ):
     scheme = _SCHEMES[scheme_name]()
     # numpy (static): the implicit-derivative rule must not close over tracers.
@@ -255,6 +255,11 @@ def _solve_impl(
             solver, p, state0, nn, controls, threshold, history_len, certify, exact
         )
 
+    if dual:  # the Klein form, from the rotation's cubic (se3jax._methods.dual)
+
+        def run(kf, metric, controls):
+            return klein_run(kf, controls, m=m, solver=solver, history_len=history_len)
+
     if batch_chunk is not None:
         run = in_chunks(run, batch_chunk)
     # Derivatives of the optimum by the implicit function theorem (se3jax/_solver/implicit.py),
@@ -267,7 +272,17 @@ def _solve_impl(
     state, info = solve(kf, metric, controls)
     info = dict(info)
     info["energy"] = solution_energy(problem, kf, metric, state, info["energy"])
-    return scheme.trajectory(state, node_times(kf.times, m), info, kf)
+    traj = scheme.trajectory(state, node_times(kf.times, m), info, kf)
+    if dual:
+        traj = Trajectory(
+            traj.knots,
+            traj.bases,
+            traj.coeffs,
+            traj.info,
+            "min_accel-split",
+            traj.num_pieces,
+        )
+    return traj
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
@@ -307,6 +322,7 @@ def jitted_solve(top_level: bool = False):
             "history_len",
             "certify",
             "batch_chunk",
+            "dual",
         ),
         compiler_options=compiler_options() if top_level else None,
     )
@@ -333,7 +349,9 @@ def min_accel(
     acceleration of the left-invariant metric W, over curves through every
     keyframe at its time with the prescribed end twists (a missing end twist is
     free: a natural end). For the indefinite Klein form it finds the stationary
-    curve (a saddle) with Newton's method.
+    curve (a saddle): decoupled (the default), as the rotation's Riemannian
+    cubic and one banded linear solve (``se3jax._methods.dual``), or coupled
+    with Newton's method.
 
     Args:
         kf: one keyframe set (``jax.vmap`` for batches).
@@ -343,9 +361,11 @@ def min_accel(
             default) or ``"fd"`` (finite differences, second order).
         samples_per_segment: steps per keyframe interval (static; default 4 for
             hermite, 16 for fd).
-        solver: ``"gauss-newton"`` (default for SPD metrics), ``"newton"``
-            (default for Klein; exact banded Hessian), ``"lbfgs"`` (optax) or
-            ``"jaxopt-lm"`` (jaxopt Levenberg–Marquardt, dense Jacobian).
+        solver: ``"gauss-newton"`` (default, also for the decoupled Klein
+            form, whose rotation it solves), ``"newton"`` (exact banded
+            Hessian; default for an indefinite metric solved coupled),
+            ``"lbfgs"`` (optax) or ``"jaxopt-lm"`` (jaxopt Levenberg–Marquardt,
+            dense Jacobian).
         max_iters: iteration cap, a value rather than a shape: caps from 1 to
             63 share one compiled program, 64 to 127 the next, and so on (the
             length of ``energy_history``).
@@ -358,9 +378,9 @@ def min_accel(
             float64, 1e-3 in float32).
         certify: compute the inertia of the exact Hessian at the solution
             (``info["inertia"]``, ``info["is_minimum"]``; static; default
-            False). Newton reports them always; for the other solvers they
-            cost one exact-Hessian evaluation, a program larger than the
-            default solve.
+            False). Newton and the decoupled Klein solve report them always;
+            for the other solvers they cost one exact-Hessian evaluation, a
+            program larger than the default solve.
         checks: how bad input *values* are reported (static; see
             docs/validation.md): ``"raise"`` (default) raises ``ValueError`` for
             concrete input and stages ``equinox.branched_error_if`` for traced
@@ -378,19 +398,30 @@ def min_accel(
             adds about 1.8 s of tracing. Only the innermost vmapped axis is
             chunked. Results do not depend on it beyond rounding.
         decouple: solve a product metric (``ParkBrockett``,
-            ``LeftInvariant.product(J, β)``) split (static): the position is
-            the clamped cubic spline of the keyframe positions, exact, and the
-            rotation a Riemannian cubic on SO(3) under J with the chosen
-            scheme's elements (3 + 3 variables per node instead of 6 + 6).
+            ``LeftInvariant.product(J, β)``) or the Klein form split (static).
+            Under a product metric the position is the clamped cubic spline
+            of the keyframe positions, exact, and the rotation a Riemannian
+            cubic on SO(3) under J with the chosen scheme's elements (3 + 3
+            variables per node instead of 6 + 6). Under the Klein form the
+            rotation is the Riemannian cubic of the bi-invariant metric (the
+            Park–Brockett rotation) and the translation one banded linear
+            solve with its Hessian: the same discrete stationary curve as the
+            coupled Newton solve (SE(3) is SO(3) over the dual numbers, and
+            the Klein energy the dual part of the rotation's energy).
             Default ``None``: split wherever the metric allows it and the
             scheme is ``"hermite"``; ``False`` solves the coupled SE(3)
             problem (discretised in the position too). The returned
             trajectory's ``method`` is ``"min_accel-split"`` when split; its
-            ``info`` then describes the rotation's solve (``inertia`` over
-            the rotation's free variables: the position is the unique
-            minimiser of a strictly convex quadratic), with ``energy``,
-            ``warm_start_energy`` and ``energy_history`` including the
-            position's exact share.
+            ``info`` then describes the rotation's solve (``iterations``,
+            ``grad_norm``, ``decrement``), with ``energy`` the whole
+            motion's. For a product metric, ``inertia`` is over the
+            rotation's free variables (the position is the unique minimiser
+            of a strictly convex quadratic) and ``warm_start_energy`` and
+            ``energy_history`` include the position's exact share; for Klein,
+            ``inertia`` is the Klein Hessian's over all free variables (n
+            positive and n negative eigenvalues for n free rotation
+            variables) and ``warm_start_energy`` and ``energy_history`` are
+            the rotation's ``∫|ω̇|²``.
         throw: raise at run time (``equinox.error_if``, also under ``jit`` and
             ``vmap``) with the result's message unless the solve succeeded
             (static; default False: read ``traj.result`` instead).
@@ -430,15 +461,28 @@ def min_accel(
         metric = ParkBrockett()
     if scheme not in _SCHEMES:
         raise ValueError(f"min_accel: scheme must be 'hermite' or 'fd', got {scheme!r}")
-    if solver is None:
-        solver = (
-            "newton"
-            if isinstance(metric, Klein) or metric.definite is False
-            else "gauss-newton"
+    if not isinstance(metric, Metric):
+        raise ValueError(
+            f"min_accel: metric must be a se3jax metric (ParkBrockett, Klein, "
+            f"LeftInvariant), got {type(metric).__name__}"
         )
+    splits = metric.product_parts() is not None and scheme == "hermite"
+    dual = isinstance(metric, Klein) and scheme == "hermite"
+    if decouple is None:
+        decouple = splits or dual
+    elif decouple and not (splits or dual):
+        raise ValueError(
+            "min_accel: decouple=True needs a product metric (ParkBrockett or "
+            "LeftInvariant.product(J, beta)) or the Klein form, and "
+            f"scheme='hermite'; got {type(metric).__name__} with scheme={scheme!r}"
+        )
+    dual = dual and bool(decouple)
+    indefinite = isinstance(metric, Klein) or metric.definite is False
+    if solver is None:
+        solver = "newton" if indefinite and not dual else "gauss-newton"
     if solver not in SOLVERS:
         raise ValueError(f"min_accel: solver must be one of {SOLVERS}, got {solver!r}")
-    _check_metric(metric, solver)
+    _check_metric(metric, solver, dual)
     m = (
         _SCHEMES[scheme].default_samples
         if samples_per_segment is None
@@ -477,24 +521,17 @@ def min_accel(
         kf,
         metric,
         checks=checks,
-        need_spd=solver in MINIMISERS,
+        # (Decoupled, the Klein form's solver minimises the rotation's energy.)
+        need_spd=solver in MINIMISERS and not dual,
         solver=solver,
     )
-    splits = metric.product_parts() is not None and scheme == "hermite"
-    if decouple is None:
-        decouple = splits
-    elif decouple and not splits:
-        raise ValueError(
-            "min_accel: decouple=True needs a product metric (ParkBrockett or "
-            "LeftInvariant.product(J, beta)) and scheme='hermite'; got "
-            f"{type(metric).__name__} with scheme={scheme!r}"
-        )
-    if decouple:
+    if decouple and not dual:
         from se3jax._methods.split import jitted_split
 
         solve, kw = jitted_split(at_top_level()), {}
     else:
-        solve, kw = jitted_solve(at_top_level()), {"scheme_name": scheme}
+        solve = jitted_solve(at_top_level())
+        kw = {"scheme_name": scheme, "dual": dual}
     traj = solve(
         kf,
         metric,

@@ -30,11 +30,12 @@ from se3jax._methods.hermite import (
     HermiteScheme,
     last_node,
     past_last,
+    ymap_curvature,
 )
 from se3jax._model.ragged import num_valid
 from se3jax.lie import taylor as tl
 from se3jax.lie.phi import cross, rotate, so3_exp_apply
-from se3jax.lie.so3 import quat_exp, quat_log, quat_mul, skew, so3_exp, so3_log, unskew
+from se3jax.lie.so3 import skew, so3_exp, so3_log, unskew
 
 __all__ = ["RotationMetric", "SO3HermiteScheme", "jr_apply", "jr_inv_apply"]
 
@@ -216,23 +217,6 @@ class SO3HermiteScheme:
             J, r = d.on * J, d.on * r
         return J, r
 
-    def _ymap(self, local):
-        """The exact element map x → y = (Δ', ω₀', m₁') (12 → 9), and y at x = 0.
-
-        ``Δ' = log(exp(−δ₀) exp(Δ) exp(δ₁))`` in quaternions (no matrix
-        logarithm to differentiate), ``ω₀' = ω₀ + dω₀``,
-        ``m₁' = J_r(Δ')⁻¹(ω₁ + dω₁)``.
-        """
-        w = local[1]
-        delta, y = self._y(local)
-        qd = quat_exp(delta)
-
-        def Y(x):
-            d = quat_log(quat_mul(quat_mul(quat_exp(-x[:3]), qd), quat_exp(x[6:9])))
-            return jnp.concatenate([d, w[0] + x[3:6], jr_inv_apply(d, w[1] + x[9:])])
-
-        return Y, y
-
     def _energy_y(self, y, h, J, isotropic):
         A, _ = self._accel(y, h, RotationMetric(J, isotropic=isotropic))
         wq = h * jnp.asarray(self.w, h.dtype)
@@ -241,11 +225,13 @@ class SO3HermiteScheme:
     def energy_hessian(self, local, d: HermiteData, metric, mixed: bool = False):
         """Energy, gradient and exact Hessian in the node increments at x = 0.
 
-        Chain rule through the exact element map Y (:meth:`_ymap`):
+        Chain rule through the element map x → y = Y(x) = (Δ', ω₀', m₁'),
+        ``Δ' = log(exp(−δ₀) exp(Δ) exp(δ₁))``, ``ω₀' = ω₀ + dω₀``,
+        ``m₁' = J_r(Δ')⁻¹(ω₁ + dω₁)``:
         ``∇²e = Mᵀ ∇²F M + ∇²(∇F · Y)``, ``M = ∂Y/∂x``, F the element
-        energy as a function of y (9 variables), so that no logarithm of a
-        matrix is differentiated and every second derivative is of a
-        function of at most 12 variables. Equal to ``jax.hessian`` of
+        energy as a function of y (9 variables); M and the curvature of Y in
+        closed form (:func:`se3jax._methods.hermite.ymap_curvature`, through
+        ``DJ_r⁻¹``), so that no logarithm is differentiated. Equal to ``jax.hessian`` of
         :meth:`element_energy` after :meth:`retract_local` (tested).
 
         Args:
@@ -260,17 +246,34 @@ class SO3HermiteScheme:
             ``(δ_k, dω_k, δ_{k+1}, dω_{k+1})``; with ``mixed`` also
             ``(∂g/∂h, ∂g/∂J)``, ``(12,)`` and ``(12, 9)`` (J row-major).
         """
-        Y, y = self._ymap(local)
+        R, w = local
         h, J, iso = d.h, metric.J.astype(d.h.dtype), metric.isotropic
-        x0 = jnp.zeros(12, h.dtype)
-        M = jax.jacfwd(Y)(x0)  # (9, 12)
+        delta = so3_log(jnp.swapaxes(R[0], -1, -2) @ R[1])
+        eye = jnp.eye(3, dtype=h.dtype)
+        # J_r(Δ)⁻¹ and J_r(−Δ)⁻¹ in one call (rows of the action: J_r⁻¹e_j).
+        P1, P0 = jnp.swapaxes(
+            jr_inv_apply(jnp.stack([delta, -delta])[:, None], eye[None]), -1, -2
+        )
+        m1, dm1 = jax.linearize(lambda t: jr_inv_apply(t, w[1]), delta)
+        C = jax.vmap(dm1, out_axes=1)(eye)  # ∂m₁/∂Δ
+        y = jnp.concatenate([delta, w[0], m1])
+        z3 = jnp.zeros((3, 3), h.dtype)
+        # ∂y/∂x at x = 0, columns (δ₀, dω₀, δ₁, dω₁): Δ' ≈ Δ + J_r(Δ)⁻¹δ₁ − J_r(−Δ)⁻¹δ₀.
+        M = jnp.block([[-P0, z3, P1, z3], [z3, eye, z3, z3], [-C @ P0, z3, C @ P1, P1]])
 
         def F(t):
             return self._energy_y(t, h, J, iso)
 
-        e, gy = jax.value_and_grad(F)(y)
-        Hy = jax.hessian(F)(y)
-        Hx = M.T @ Hy @ M + jax.hessian(lambda x: gy @ Y(x))(x0)
+        def grad_F(t):
+            e, g = jax.value_and_grad(F)(t)
+            return g, (e, g)
+
+        # Value, gradient and Hessian from one reverse pass (forward over it).
+        Hy, (e, gy) = jax.vmap(
+            lambda u: jax.jvp(grad_F, (y,), (u,), has_aux=True)[1:],
+            out_axes=(0, None),
+        )(jnp.eye(9, dtype=h.dtype))
+        Hx = M.T @ Hy @ M + ymap_curvature(delta, w[1], gy, P0, P1, C, jr_inv_apply)
         gx = M.T @ gy
         on = 1 if d.on is None else d.on
         if not mixed:

@@ -37,7 +37,7 @@ from se3jax._solver.implicit import element_terms, implicit_solution
 from se3jax._util.chunks import in_chunks
 from se3jax._util.compile import compiler_options
 
-__all__ = ["jitted_split", "position_spline"]
+__all__ = ["jitted_split", "position_spline", "rotation_problem", "rotation_run"]
 
 
 def position_spline(kf):
@@ -100,6 +100,52 @@ def _rounding_energy(kf, metric: RotationMetric, t_nodes):
     return (kf.times[-1] - kf.times[0]) * jnp.sum(scale * a * a)
 
 
+def rotation_problem(kf, rmetric: RotationMetric, m: int, U=None) -> Problem:
+    """The rotation's discretised problem on ``m`` steps per keyframe interval."""
+    from se3jax._methods.minaccel import node_times
+
+    scheme = SO3HermiteScheme()
+    t_nodes = node_times(kf.times, m)
+    nn = scheme.num_nodes(t_nodes)
+    mask = scheme.free_mask(kf, nn, np.arange(kf.n) * m)
+    return Problem(scheme, rmetric, scheme.element_lengths(t_nodes, kf), mask, U)
+
+
+def rotation_run(
+    kf, rmetric: RotationMetric, controls, *, m, solver, history_len, certify
+):
+    """Solve the rotation's problem from its warm start (never differentiated).
+
+    Returns:
+        ``((R, ω), info, hessian)`` as ``minaccel.solve_and_certify``: node
+        rotations ``(N, 3, 3)`` and body angular velocities ``(N, 3)``.
+    """
+    from se3jax._methods.minaccel import MINIMISERS, node_times, solve_and_certify
+
+    scheme = SO3HermiteScheme()
+    key_idx = np.arange(kf.n) * m
+    tol = controls[0]
+    dtype = kf.dtype
+    t_nodes = node_times(kf.times, m)
+    nn = scheme.num_nodes(t_nodes)
+    state0 = scheme.initial_state(kf, m, key_idx)
+    U = jnp.linalg.cholesky(rmetric.J.astype(dtype)) if solver in MINIMISERS else None
+    p = rotation_problem(kf, rmetric, m, U)
+    fi = jnp.finfo(dtype)
+    floor = _rounding_energy(kf, rmetric, t_nodes)
+
+    def threshold(E0):
+        return (tol * tol + 32 * fi.eps) * (E0 + fi.tiny) + floor
+
+    def exact(state):
+        terms = element_terms(rotation_problem(kf, rmetric, m), state)
+        return terms, BandedOperator.from_elements(terms.H, scheme.width, p.mask)
+
+    return solve_and_certify(
+        solver, p, state0, nn, controls, threshold, history_len, certify, exact
+    )
+
+
 def _solve_split_impl(
     kf,
     metric,
@@ -111,12 +157,7 @@ def _solve_split_impl(
     certify,
     batch_chunk=None,
 ):
-    from se3jax._methods.minaccel import (
-        MINIMISERS,
-        node_times,
-        solution_energy,
-        solve_and_certify,
-    )
+    from se3jax._methods.minaccel import node_times, solution_energy
 
     scheme = SO3HermiteScheme()
     key_idx = np.arange(kf.n) * m
@@ -124,34 +165,18 @@ def _solve_split_impl(
     J, beta, isotropic = metric.product_parts()
     rmetric = RotationMetric(J, isotropic=isotropic)
 
-    def problem(kf, rmetric, U=None):
-        t_nodes = node_times(kf.times, m)
-        mask = scheme.free_mask(kf, nn, key_idx)
-        return Problem(scheme, rmetric, scheme.element_lengths(t_nodes, kf), mask, U)
+    def problem(kf, rmetric):
+        return rotation_problem(kf, rmetric, m)
 
     def run(kf, rmetric, controls):
-        tol = controls[0]
-        dtype = kf.dtype
-        t_nodes = node_times(kf.times, m)
-        state0 = scheme.initial_state(kf, m, key_idx)
-        U = (
-            jnp.linalg.cholesky(rmetric.J.astype(dtype))
-            if solver in MINIMISERS
-            else None
-        )
-        p = problem(kf, rmetric, U)
-        fi = jnp.finfo(dtype)
-        floor = _rounding_energy(kf, rmetric, t_nodes)
-
-        def threshold(E0):
-            return (tol * tol + 32 * fi.eps) * (E0 + fi.tiny) + floor
-
-        def exact(state):
-            terms = element_terms(problem(kf, rmetric), state)
-            return terms, BandedOperator.from_elements(terms.H, scheme.width, p.mask)
-
-        return solve_and_certify(
-            solver, p, state0, nn, controls, threshold, history_len, certify, exact
+        return rotation_run(
+            kf,
+            rmetric,
+            controls,
+            m=m,
+            solver=solver,
+            history_len=history_len,
+            certify=certify,
         )
 
     if batch_chunk is not None:

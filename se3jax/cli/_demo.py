@@ -112,7 +112,7 @@ def compute_trajectories(kf: sj.Keyframes) -> dict[str, sj.Trajectory]:
     default), as in the paper's Figure 1a, not the screw motions (Klein).
     Minimum acceleration uses Hermite elements with 8 steps per keyframe
     interval: Park–Brockett (α = β = 1) by Gauss–Newton, the Klein form's
-    stationary curve by Newton.
+    stationary curve decoupled (the same rotation, and one linear solve).
     """
     trajs = {
         "geodesic": eqx.filter_jit(sj.geodesic_path)(kf),
@@ -120,9 +120,7 @@ def compute_trajectories(kf: sj.Keyframes) -> dict[str, sj.Trajectory]:
         "min_accel_pb": sj.min_accel(
             kf, sj.ParkBrockett(1.0, 1.0), samples_per_segment=8
         ),
-        "min_accel_klein": sj.min_accel(
-            kf, sj.Klein(), solver="newton", samples_per_segment=8
-        ),
+        "min_accel_klein": sj.min_accel(kf, sj.Klein(), samples_per_segment=8),
     }
     return {key: trajs[key] for key, _ in PANELS}
 

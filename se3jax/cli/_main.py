@@ -155,8 +155,9 @@ def _build_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
         "--coupled",
         action="store_true",
         help="min-accel: solve a product metric (park-brockett, or a FILE W = "
-        "blockdiag(J, βI)) as one coupled SE(3) problem instead of split into "
-        "the exact clamped-spline position and the SO(3) rotation",
+        "blockdiag(J, βI)) or the Klein form as one coupled SE(3) problem "
+        "instead of split into the SO(3) rotation and the exact clamped-spline "
+        "position (or, for Klein, one linear solve for the translation)",
     )
     ip.add_argument(
         "--chart",
