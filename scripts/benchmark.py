@@ -520,7 +520,8 @@ def main(argv=None):
             'max pose error against the tight reference as in "Throughput". '
             "`jaxopt-lm` is jaxopt's Levenberg–Marquardt on the same residual with "
             "the dense Jacobian (forward mode) and a dense Cholesky solve, "
-            "stopped by the same relative-gradient test. A configuration that "
+            "stopped by the banded solvers' test (the Gauss–Newton decrement, from "
+            "its dense JᵀJ). A configuration that "
             "did not converge is timed once (it ran to the iteration cap, 200, or to a NaN).",
             "",
             *fmt_rows(solver_rows),

@@ -247,8 +247,8 @@ def report(res, head, quick, busy):
             else "Not every member converged (see the table)"
         )
         + f"; optimistix's optima agree with `sj.min_accel`'s to {dpo:.0e} in the "
-        f"node poses and {dEo:.0e} relative in the energy, jaxopt-lm's (its "
-        f"looser relative-gradient test) to {dpj:.0e} and {dEj:.0e}"
+        f"node poses and {dEo:.0e} relative in the energy, jaxopt-lm's "
+        f"to {dpj:.0e} and {dEj:.0e}"
         + (
             ', all far below the discretisation error at m = 4 ("Solvers on one '
             'problem").'

@@ -165,7 +165,7 @@ def solve_and_certify(
         formed it (Newton's own matrix is at ``state`` or one polishing step
         from it: good for the inertia, not for gradients).
     """
-    tol, max_iters = controls
+    max_iters = controls[1]  # tol enters through threshold
     operator = None
     if solver in _BANDED:
         state, info, last = iterative_solve(
@@ -177,7 +177,7 @@ def solve_and_certify(
         from se3jax._solver.external import solve_external
 
         state, info = solve_external(
-            p, state0, num_nodes, max_iters, tol, solver, history_len, threshold
+            p, state0, num_nodes, max_iters, solver, history_len, threshold
         )
         info["warm_start_energy"] = energy(p, state0)
         info["energy"] = energy(p, state)

@@ -33,7 +33,6 @@ def solve_external(
     state0,
     num_nodes: int,
     max_iters,
-    tol,
     solver: str,
     history_len: int,
     threshold: Callable,
@@ -45,12 +44,12 @@ def solve_external(
         state0: warm-start state.
         num_nodes: number of nodes (static).
         max_iters: iteration cap (a traced integer is fine).
-        tol: jaxopt-lm's relative tolerance: stop when ``|∇J| ≤ max(tol,
-            √(32 eps)) · |∇J(warm start)|``.
         solver: ``"lbfgs"`` or ``"jaxopt-lm"``.
         history_len: length of the (NaN) ``energy_history`` (static).
         threshold: ``threshold(E0) -> thr``, the banded solvers' stopping
-            threshold, which L-BFGS applies to its whitened gradient.
+            threshold on the Gauss–Newton decrement ``gᵀ(JᵀJ)⁻¹g``: L-BFGS
+            applies it to its whitened gradient, jaxopt-lm to the decrement
+            from its dense ``JᵀJ``.
 
     Returns:
         ``(state, info)``.
@@ -68,18 +67,10 @@ def solve_external(
         x = jnp.zeros(mask.shape[0] + 1, z.dtype).at[free].set(z)[:-1]
         return p.scheme.retract(state0, x.reshape(num_nodes, b))
 
-    def f(z):
-        return energy(p, to_state(z))
-
     # Padded slots (beyond nfree) are dummies; they do not enter the energy.
     z0 = jnp.zeros(mask.shape[0], jax.tree.leaves(p.h)[0].dtype)
     valid = jnp.arange(mask.shape[0]) < nfree
-    g0 = jax.grad(f)(z0)
-    # The banded solvers' test is floored at 32 eps relative energy; the same
-    # floor on |g|/|g₀| is its square root. Below it the gradient is rounding,
-    # and a smaller tolerance would decide ``converged`` by chance.
-    rtol = jnp.maximum(tol, jnp.sqrt(32 * jnp.finfo(z0.dtype).eps))
-    gtol = rtol * jnp.sqrt(jnp.sum(g0 * g0))
+    eps = jnp.finfo(z0.dtype).eps
 
     def residual(z):
         # Under x64 jaxopt hands back float64 trial points for a float32
@@ -111,14 +102,29 @@ def solve_external(
     # jaxopt starts increase_factor as the Python int 2; a float keeps it
     # from an integer carry (int32 without x64 overflows at its 2³¹ cap).
     st = lm.init_state(z0)._replace(increase_factor=jnp.asarray(2.0, z0.dtype))
+    # The energy is |r|² and jaxopt's value ½|r|²: its gradient Jᵀr and its
+    # JᵀJ are the banded Gauss–Newton's, here dense.
+    thr = threshold(2 * st.value.astype(z0.dtype))
 
-    # jaxopt's own stopping tests are absolute; ours (relative gradient) is
-    # applied through a custom loop over its update so both solvers stop alike.
+    def decrement(s):
+        # gᵀ(JᵀJ)⁻¹g, the banded solvers' stopping quantity, from the JᵀJ and
+        # Jᵀr jaxopt keeps at its current point (a tiny relative Marquardt
+        # term for exactly singular directions, as the banded solve has).
+        g = s.gradient.astype(z0.dtype)
+        A = s.jtj.astype(z0.dtype)
+        A = A + 100 * eps * jnp.max(jnp.abs(jnp.diag(A))) * jnp.eye(
+            A.shape[0], dtype=A.dtype
+        )
+        c = jax.scipy.linalg.cho_factor(A)
+        return jnp.abs(jnp.sum(g * jax.scipy.linalg.cho_solve(c, g)))
+
+    # jaxopt's own stopping tests are absolute; the custom loop over its
+    # update applies the banded solvers' test instead, so all solvers stop alike.
 
     def body(c):
         z, s, it, _ = c
-        gn = jnp.sqrt(jnp.sum(jax.grad(f)(z) ** 2))
-        done = gn <= gtol  # tested at the state returned, as for L-BFGS
+        dec = decrement(s)
+        done = dec <= thr  # tested at the state returned
         z1, s1 = lm.update(z, s)
         # Under x64 jaxopt's update turns a float32 state into float64
         # (float64 constants); the loop carry must keep its dtypes. Its
@@ -128,25 +134,25 @@ def solve_external(
         )
         z1 = z1 * valid
         z, s = jax.tree.map(lambda a, b: jnp.where(done, a, b), (z, s), (z1, s1))
-        return z, s, it + (~done).astype(it.dtype), gn
+        return z, s, it + (~done).astype(it.dtype), dec
 
     def cond(c):
-        _, _, it, gn = c
+        _, _, it, dec = c
         # A NaN state cannot recover: stop rather than run to the cap.
-        return (it < max_iters) & ~(gn <= gtol) & ~jnp.isnan(gn)
+        return (it < max_iters) & ~(dec <= thr) & ~jnp.isnan(dec)
 
     init = (z0, st, jnp.asarray(0, jnp.int32), jnp.asarray(jnp.inf, z0.dtype))
-    z, _, it, _ = jax.lax.while_loop(cond, body, init)
+    z, s, it, _ = jax.lax.while_loop(cond, body, init)
 
-    g = jax.grad(f)(z)
-    gnorm = jnp.sqrt(jnp.sum(g * g))
+    dec = decrement(s)
+    g = s.gradient.astype(z0.dtype)
     state = to_state(z)
     return state, {
         "iterations": it,
-        "converged": (gnorm <= gtol) & jnp.isfinite(gnorm),
-        "energy": f(z),
-        "grad_norm": gnorm,
-        "decrement": jnp.asarray(jnp.nan, z.dtype),
+        "converged": (dec <= thr) & jnp.isfinite(dec),
+        "energy": 2 * s.value.astype(z0.dtype),
+        "grad_norm": jnp.sqrt(jnp.sum(g * g)),
+        "decrement": dec,
         "stalled": jnp.asarray(False),
         "energy_history": jnp.full((history_len,), jnp.nan, z.dtype),
     }
