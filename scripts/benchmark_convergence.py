@@ -14,8 +14,8 @@ hermite elements, ``certify=False``, default tolerance and cap (50):
 - a coupled ``LeftInvariant`` W with an arbitrary rotation–translation
   coupling (``benchmark.coupled_metric``, condition number 10), at m = 4;
 - the Klein form solved coupled (``decouple=False``, Newton) at each m of
-  ``--klein-ms`` (decoupled, the default, its iterations are the Park–Brockett
-  rotation's).
+  ``--klein-ms`` (decoupled, the default, its iterations are those of
+  Newton on the Park–Brockett rotation).
 
 For each: the largest and mean iteration count over the sets (one
 ``jit(vmap)`` batch), the mean number of linearisations, and how many
@@ -135,7 +135,7 @@ def main(argv=None):
         + "`.",
         "",
         f"{a.sets} random spatial sets (n = 5, end twists), float64, hermite, "
-        "default solver (Gauss–Newton; Newton for Klein, solved coupled), tolerance and cap (50). Iterations: "
+        "default solver (Gauss–Newton; Newton for Klein), tolerance and cap (50). Iterations: "
         "accepted steps; linearisations: evaluations of the element kernel "
         "(trials included).",
         "",

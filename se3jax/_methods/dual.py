@@ -58,13 +58,16 @@ def _fixed_dual_parts(kf, R, key_idx):
     return y
 
 
-def dual_parts(kf, state, m: int):
+def dual_parts(kf, state, m: int, elements=None):
     """The dual parts y at a stationary rotation: ``(y, ok, gradient, operator)``.
 
     Args:
         kf: one keyframe set.
         state: ``(R, ω)``, ``(N, 3, 3)`` and ``(N, 3)``: the rotation's nodes.
         m: steps per keyframe interval.
+        elements: the rotation energy's unmasked element gradients and exact
+            Hessians at ``state``, ``((E, 12), (E, 12, 12))``, where a Newton
+            solve already formed them (default: formed here).
 
     Returns:
         ``y`` ``(N, 6)`` (body positions ``Rᵀp``, linear velocities v), ``ok``
@@ -74,9 +77,12 @@ def dual_parts(kf, state, m: int):
     rmetric = RotationMetric(jnp.eye(3, dtype=kf.dtype), isotropic=True)
     p = rotation_problem(kf, rmetric, m)
     scheme = p.scheme
-    _, g_el, H = jax.vmap(lambda loc, d: scheme.energy_hessian(loc, d, rmetric))(
-        windows(p, state), p.h
-    )
+    if elements is None:
+        _, g_el, H = jax.vmap(lambda loc, d: scheme.energy_hessian(loc, d, rmetric))(
+            windows(p, state), p.h
+        )
+    else:
+        g_el, H = elements
     key_idx = np.arange(kf.n) * m
     y_fixed = _fixed_dual_parts(kf, state[0], key_idx)
     full = BandedOperator.from_elements(H, scheme.width, jnp.ones_like(p.mask))
@@ -101,7 +107,9 @@ def klein_run(kf, controls, *, m, solver, history_len):
         at least as many of either sign, at most as many zeros).
     """
     rmetric = RotationMetric(jnp.eye(3, dtype=kf.dtype), isotropic=True)
-    (R, w), info, _ = rotation_run(
+    # Newton's last linearisation holds H at the solution: traced once.
+    newton = solver == "newton"
+    (R, w), info, lin = rotation_run(
         kf,
         rmetric,
         controls,
@@ -109,8 +117,11 @@ def klein_run(kf, controls, *, m, solver, history_len):
         solver=solver,
         history_len=history_len,
         certify=False,
+        keep_linearisation=newton,
     )
-    y, ok, g_el, operator = dual_parts(kf, (R, w), m)
+    y, ok, g_el, operator = dual_parts(
+        kf, (R, w), m, elements=lin.elements if newton else None
+    )
     p = rotation_problem(kf, rmetric, m)
     info = dict(info)
     info["energy"] = jnp.sum(g_el * p.scheme.windows_vector(y))

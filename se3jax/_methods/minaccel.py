@@ -162,8 +162,8 @@ def solve_and_certify(
 
     Returns:
         ``(state, info, hessian)``: ``hessian`` is None unless the certificate
-        formed it (Newton's own matrix is at ``state`` or one polishing step
-        from it: good for the inertia, not for gradients).
+        formed it (Newton's own matrix, at ``state``, gives the inertia; the
+        implicit derivative forms its terms itself).
     """
     max_iters = controls[1]  # tol enters through threshold
     operator = None
@@ -172,7 +172,7 @@ def solve_and_certify(
             _BANDED[solver](), p, state0, num_nodes, max_iters, threshold, history_len
         )
         if solver == "newton":
-            operator = last
+            operator = last.operator
     else:
         from se3jax._solver.external import solve_external
 
@@ -361,9 +361,10 @@ def min_accel(
             default) or ``"fd"`` (finite differences, second order).
         samples_per_segment: steps per keyframe interval (static; default 4 for
             hermite, 16 for fd).
-        solver: ``"gauss-newton"`` (default, also for the decoupled Klein
-            form, whose rotation it solves), ``"newton"`` (exact banded
-            Hessian; default for an indefinite metric solved coupled),
+        solver: ``"gauss-newton"`` (default), ``"newton"`` (exact banded
+            Hessian; default for an indefinite metric, and for the decoupled
+            Klein form the rotation's solver, whose Hessian at the solution
+            the translation's solve reuses),
             ``"lbfgs"`` (optax) or ``"jaxopt-lm"`` (jaxopt Levenberg–Marquardt,
             dense Jacobian).
         max_iters: iteration cap, a value rather than a shape: caps from 1 to
@@ -479,7 +480,7 @@ def min_accel(
     dual = dual and bool(decouple)
     indefinite = isinstance(metric, Klein) or metric.definite is False
     if solver is None:
-        solver = "newton" if indefinite and not dual else "gauss-newton"
+        solver = "newton" if indefinite else "gauss-newton"
     if solver not in SOLVERS:
         raise ValueError(f"min_accel: solver must be one of {SOLVERS}, got {solver!r}")
     _check_metric(metric, solver, dual)

@@ -32,7 +32,7 @@ from se3jax._methods.expmap import hermite_acc, hermite_coeffs, spline_slopes
 from se3jax._methods.so3hermite import RotationMetric, SO3HermiteScheme
 from se3jax._model.ragged import num_valid
 from se3jax._model.trajectory import Trajectory
-from se3jax._solver.descent import Problem
+from se3jax._solver.descent import Newton, Problem, iterative_solve
 from se3jax._solver.implicit import element_terms, implicit_solution
 from se3jax._util.chunks import in_chunks
 from se3jax._util.compile import compiler_options
@@ -112,13 +112,24 @@ def rotation_problem(kf, rmetric: RotationMetric, m: int, U=None) -> Problem:
 
 
 def rotation_run(
-    kf, rmetric: RotationMetric, controls, *, m, solver, history_len, certify
+    kf,
+    rmetric: RotationMetric,
+    controls,
+    *,
+    m,
+    solver,
+    history_len,
+    certify,
+    keep_linearisation=False,
 ):
     """Solve the rotation's problem from its warm start (never differentiated).
 
     Returns:
         ``((R, ω), info, hessian)`` as ``minaccel.solve_and_certify``: node
-        rotations ``(N, 3, 3)`` and body angular velocities ``(N, 3)``.
+        rotations ``(N, 3, 3)`` and body angular velocities ``(N, 3)``. With
+        ``keep_linearisation`` (static; Newton only, no certificate) the third
+        is Newton's :class:`~se3jax._solver.descent.Linearisation` at the
+        solution, element terms included.
     """
     from se3jax._methods.minaccel import MINIMISERS, node_times, solve_and_certify
 
@@ -141,6 +152,18 @@ def rotation_run(
         terms = element_terms(rotation_problem(kf, rmetric, m), state)
         return terms, BandedOperator.from_elements(terms.H, scheme.width, p.mask)
 
+    if keep_linearisation:
+        if solver != "newton" or certify:
+            raise ValueError("keep_linearisation: Newton without a certificate only")
+        return iterative_solve(
+            Newton(keep_elements=True),
+            p,
+            state0,
+            nn,
+            controls[1],
+            threshold,
+            history_len,
+        )
     return solve_and_certify(
         solver, p, state0, nn, controls, threshold, history_len, certify, exact
     )

@@ -60,11 +60,16 @@ class Problem(NamedTuple):
 
 
 class Linearisation(eqx.Module):
-    """Energy, masked gradient ``(N, b)`` and masked banded matrix at one state."""
+    """Energy, masked gradient ``(N, b)`` and masked banded matrix at one state.
+
+    ``elements``: where the solver keeps them, the unmasked element gradients
+    and matrices ``((E, w·b), (E, w·b, w·b))`` they were assembled from.
+    """
 
     energy: Float[Array, ""]
     gradient: Float[Array, "N b"]
     operator: BandedOperator
+    elements: tuple[Array, Array] | None = None
 
 
 def _edata_len(p: Problem) -> int:
@@ -102,12 +107,18 @@ def assemble_vector(p: Problem, gl: Array, num_nodes: int) -> Array:
     return g * p.mask.astype(gl.dtype)
 
 
-def assemble(p: Problem, value, H: Array, gl: Array, num_nodes: int) -> Linearisation:
-    """Element matrices (E, w·b, w·b) and vectors (E, w·b) → a :class:`Linearisation`."""
+def assemble(
+    p: Problem, value, H: Array, gl: Array, num_nodes: int, keep: bool = False
+) -> Linearisation:
+    """Element matrices (E, w·b, w·b) and vectors (E, w·b) → a :class:`Linearisation`.
+
+    ``keep`` (static): the linearisation also holds the element terms.
+    """
     return Linearisation(
         value,
         assemble_vector(p, gl, num_nodes),
         BandedOperator.from_elements(H, p.scheme.width, p.mask),
+        (gl.reshape(H.shape[:2]), H) if keep else None,
     )
 
 
@@ -138,11 +149,12 @@ def gn_linearize(p: Problem, state, num_nodes: int) -> Linearisation:
 
 
 def newton_linearize(
-    p: Problem, state, num_nodes: int, with_hessian: bool = True
+    p: Problem, state, num_nodes: int, with_hessian: bool = True, keep: bool = False
 ) -> Linearisation:
     """Exact linearisation: energy, gradient and (``with_hessian``) the exact Hessian.
 
     Without the Hessian the operator is zero (the caller wants the gradient).
+    ``keep`` (static): also the unmasked element terms (:class:`Linearisation`).
     """
     local = windows(p, state)
     E = _edata_len(p)
@@ -152,7 +164,7 @@ def newton_linearize(
         e_val, gl, H = jax.vmap(
             lambda loc, h: p.scheme.energy_hessian(loc, h, p.metric)
         )(local, p.h)
-        return assemble(p, jnp.sum(e_val), H, gl, num_nodes)
+        return assemble(p, jnp.sum(e_val), H, gl, num_nodes, keep)
 
     def en(x, loc, h):
         return p.scheme.element_energy(p.scheme.retract_local(loc, x), h, p.metric)
@@ -164,7 +176,7 @@ def newton_linearize(
         H = jax.vmap(jax.hessian(en))(z, local, p.h).reshape(E, gl.shape[1], -1)
     else:
         H = jnp.zeros((E, gl.shape[1], gl.shape[1]), gl.dtype)
-    return assemble(p, jnp.sum(e_val), H, gl, num_nodes)
+    return assemble(p, jnp.sum(e_val), H, gl, num_nodes, keep)
 
 
 def _secant_direction(psolve, g, S, Y, rho):
@@ -197,7 +209,7 @@ class Secants(eqx.Module):
 class SolverState(eqx.Module):
     """The loop's state besides the iterate itself."""
 
-    lin: Linearisation  # at the accepted point x (the last accepted trial)
+    lin: Linearisation  # at x (the last accepted trial, or the polishing step taken)
     value: Array  # merit at x
     step: Array  # the full step (search direction) from x
     dec: Array  # decrement at x (the stopping test's quantity)
@@ -269,8 +281,13 @@ class _BacktrackingDescent(eqx.Module):
         lower = tuple(
             jnp.zeros((num_nodes - k, b, b), dtype) for k in range(1, p.scheme.width)
         )
+        elements = None
+        if getattr(self, "keep_elements", False):
+            wb = p.scheme.width * b
+            E = _edata_len(p)
+            elements = (jnp.zeros((E, wb), dtype), jnp.zeros((E, wb, wb), dtype))
         return SolverState(
-            lin=Linearisation(inf, zeros, BandedOperator(blocks, lower)),
+            lin=Linearisation(inf, zeros, BandedOperator(blocks, lower), elements),
             value=inf,
             step=zeros,
             dec=inf,
@@ -354,6 +371,9 @@ class _BacktrackingDescent(eqx.Module):
         lin = jax.tree.map(lambda u, v: jnp.where(accept, u, v), tl, c.lin)
         value = jnp.where(accept, vt, c.value)
         step, ok, dec = self.direction(lin, memory, eps)
+        # A polishing step taken: the loop ends with the linearisation at the
+        # point returned (its gradient and matrix are what callers reuse).
+        lin = jax.tree.map(lambda u, v: jnp.where(polish_ok, u, v), tl, lin)
         keep = ~(accept | reset)
         step, ok, dec = (
             jnp.where(keep, a, b) for a, b in ((c.step, step), (c.ok, ok), (c.dec, dec))
@@ -446,9 +466,11 @@ class Newton(_BacktrackingDescent):
     """
 
     memory: int = eqx.field(static=True, default=0)
+    #: the linearisations also hold the element terms (static).
+    keep_elements: bool = eqx.field(static=True, default=False)
 
     def linearize(self, p, state, num_nodes):
-        return newton_linearize(p, state, num_nodes)
+        return newton_linearize(p, state, num_nodes, keep=self.keep_elements)
 
     def merit(self, lin):
         return 0.5 * jnp.sum(lin.gradient * lin.gradient)
@@ -487,9 +509,8 @@ def iterative_solve(
             ``max_iters + 1``).
 
     Returns:
-        ``(y, info, operator)``: the solution, its statistics and the banded
-        matrix of the last accepted linearisation (at ``y``, or one polishing
-        step before it).
+        ``(y, info, lin)``: the solution, its statistics and the
+        :class:`Linearisation` at ``y``.
     """
     c0 = solver.init(p, y0, num_nodes, history_len)
 
@@ -512,7 +533,7 @@ def iterative_solve(
         "warm_start_energy": c.E0,
         "evaluations": c.evaluations,
     }
-    return y, info, c.lin.operator
+    return y, info, c.lin
 
 
 def hessian_inertia(p: Problem, operator: BandedOperator):

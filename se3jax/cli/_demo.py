@@ -112,7 +112,8 @@ def compute_trajectories(kf: sj.Keyframes) -> dict[str, sj.Trajectory]:
     default), as in the paper's Figure 1a, not the screw motions (Klein).
     Minimum acceleration uses Hermite elements with 8 steps per keyframe
     interval: Park–Brockett (α = β = 1) by Gauss–Newton, the Klein form's
-    stationary curve decoupled (the same rotation, and one linear solve).
+    stationary curve decoupled (the same rotation by Newton, and one linear
+    solve).
     """
     trajs = {
         "geodesic": eqx.filter_jit(sj.geodesic_path)(kf),
