@@ -109,13 +109,14 @@ def test_decouple_refused_without_a_product_metric(kf):
         sj.LeftInvariant.product(jnp.eye(4))
 
 
-def test_so3_element_derivatives_are_autodiff():
+@pytest.mark.parametrize("isotropic", [False, True], ids=["anisotropic", "isotropic"])
+def test_so3_element_derivatives_are_autodiff(isotropic):
     # The structured Jacobian and exact Hessian (with its mixed terms) against
     # forward mode / jax.hessian through the element after the retraction, on
     # a generic element and on one with (nearly) equal rotations (Δ ≈ 0).
-    # An anisotropic J: every term of A = ω̇ + J⁻¹(ω × Jω) (the isotropic
-    # case drops the second, statically).
-    dtype, isotropic = jnp.float64, False
+    # Anisotropic J: every term of A = ω̇ + J⁻¹(ω × Jω); isotropic (a J
+    # declared so; statically A = ω̇, and ∂g/∂J in closed form).
+    dtype = jnp.float64
     key = jax.random.split(jax.random.PRNGKey(4), 4)
     angle = jnp.array([0.7, 1e-9], dtype)[:, None, None]
     R = sj.lie.so3_exp(angle * jax.random.normal(key[0], (2, 3), dtype))

@@ -279,13 +279,23 @@ class SO3HermiteScheme:
         if not mixed:
             return on * e, on * gx, on * Hx
 
-        def grad_y(hh, JJ):
-            return jax.grad(self._energy_y)(y, hh, JJ, iso)
-
-        Gh = M.T @ jax.jvp(lambda hh: grad_y(hh, J), (h,), (jnp.ones_like(h),))[1]
-        Gw = jnp.einsum(
-            "ji,jp->ip", M, jax.jacfwd(lambda JJ: grad_y(h, JJ))(J).reshape(9, 9)
-        )
+        # ∂g/∂h from the Hessian: along an element of length h, A(s) =
+        # h⁻² Â(s/h) with Â depending on (Δ, hω₀, hm₁) only, so E(y; h) =
+        # h⁻³ Ê(Δ, hω₀, hm₁) and h ∂E/∂h = −3E + v·∂_v E (v = (ω₀, m₁)).
+        vel = jnp.concatenate([jnp.zeros(3, h.dtype), jnp.ones(6, h.dtype)])
+        Gh = M.T @ ((vel - 3) * gy + Hy @ (vel * y)) / h
+        if iso:
+            # A = ω̇ does not depend on J and E = Σ h w ω̇ᵀJω̇ is linear in it:
+            # ∂g_y/∂J_ab = Σ h w (D_a ω̇_b + ω̇_a D_b), D = ∂ω̇/∂y (forward mode).
+            A, lin = jax.linearize(lambda t: self._accel(t, h, metric)[0], y)
+            D = jax.vmap(lin, out_axes=-1)(jnp.eye(9, dtype=h.dtype))  # (q, 3, 9)
+            wq = h * jnp.asarray(self.w, h.dtype)
+            GJ = jnp.einsum("q,qai,qb->iab", wq, D, A)
+            GJ = (GJ + jnp.swapaxes(GJ, 1, 2)).reshape(9, 9)
+        else:
+            GJ = jax.jacfwd(lambda JJ: jax.grad(self._energy_y)(y, h, JJ, iso))(J)
+            GJ = GJ.reshape(9, 9)
+        Gw = M.T @ GJ
         return on * e, on * gx, on * Hx, on * Gh, on * Gw
 
     @staticmethod
