@@ -46,7 +46,17 @@ PROGRAMS = {
         10.0,
         "sj.min_accel(kf, sj.Klein()).pose(ts)",
     ),
+    "vmap64_opts": (
+        "the same, `jit(..., compiler_options=sj.compiler_options())`",
+        8.0,
+        "VMAP_OPTS(kfb)",
+    ),
     "grad": ("`jax.grad` of a loss through `min_accel`", 15.0, "GRAD(kf.poses)"),
+    "grad_opts": (
+        "the same, `jit(..., compiler_options=sj.compiler_options())`",
+        15.0,
+        "GRAD_OPTS(kf.poses)",
+    ),
     "expmap": (
         "`sj.expmap_spline(kf)`",
         1.5,
@@ -69,10 +79,13 @@ kfb = jax.tree.map(lambda *xs: jnp.stack(xs), *[random_keyframes(i, n=5) for i i
 ts = jnp.linspace(kf.times[0], kf.times[-1], 100)
 jax.block_until_ready(kf.poses)
 VMAP = jax.jit(jax.vmap(lambda k: sj.min_accel(k).pose(ts)))
+OPTS = sj.compiler_options()
+VMAP_OPTS = jax.jit(jax.vmap(lambda k: sj.min_accel(k).pose(ts)), compiler_options=OPTS)
 def loss(p):
     k = sj.Keyframes(p, kf.times, kf.twist_start, kf.twist_end)
     return jnp.sum(sj.min_accel(k).pose(ts)[..., :3, 3] ** 2)
 GRAD = jax.jit(jax.grad(loss))
+GRAD_OPTS = jax.jit(jax.grad(loss), compiler_options=OPTS)
 def call():
     return {code}
 out = []

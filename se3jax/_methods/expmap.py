@@ -204,9 +204,11 @@ def _global(kf: Keyframes) -> Trajectory:
     return Trajectory(kf.times, bases, coeffs, info, "expmap-global", pieces)
 
 
-def _local_residual(V, delta, h, Phi, Phi_inv, v_start, v_end, nv=None):
+def _local_residual(V, delta, h, Phi, Phi_inv, dPhi, v_start, v_end, nv=None):
     """C² conditions on the nodal body twists V ``(n, 6)``, scaled by h² (twist units·h).
 
+    ``dPhi``: ``(n−1, 6, 6, 6)``, ``∂Φ_ij/∂Δ_k`` at each segment's Δ, so that
+    ``DΦ(Δ)[u]u`` is a quadratic in V (no derivative of Φ in the Newton loop).
     ``nv``: valid nodes of a ragged member (end condition at node nv−1, V = 0
     past it), or None for all.
     """
@@ -216,8 +218,7 @@ def _local_residual(V, delta, h, Phi, Phi_inv, v_start, v_end, nv=None):
     a0, a1 = hermite_acc(zero, delta, m0, m1, h)
     # Body twist rate at the end of segment i: Φ(Δ) η̈(h) + DΦ(Δ)[η̇(h)] η̇(h);
     # at the start of segment i: η̈(0) (DΦ(0)[V]V = −½ ad_V V = 0).
-    dPhi = jax.vmap(lambda d, u: jax.jvp(dexp, (d,), (u,))[1])(delta, m1)
-    end_rate = _mv(Phi, a1) + _mv(dPhi, m1)
+    end_rate = _mv(Phi, a1) + jnp.einsum("eijk,ek,ej->ei", dPhi, m1, m1)
     hm = 0.5 * (h[:-1] + h[1:])[:, None]
     interior = (end_rate[:-1] - a0[1:]) * hm * hm
     first = V[:1] - v_start[None] if v_start is not None else a0[:1] * h[:1, None] ** 2
@@ -239,13 +240,19 @@ def local_chart_spline(kf: Keyframes, newton_iters: int) -> Trajectory:
     poses = kf.poses
     delta = log(inverse(poses[:-1]) @ poses[1:])  # (n-1, 6)
     h = jnp.diff(kf.times)
-    Phi, Phi_inv = dexp(delta), dexp_inv(delta)
+    # Φ and ∂Φ_ij/∂Δ_k (n−1, 6, 6, 6) from one forward-mode trace.
+    Phi, dPhi = jax.vmap(
+        lambda d: jax.vmap(lambda u: jax.jvp(dexp, (d,), (u,)), out_axes=(None, -1))(
+            jnp.eye(6, dtype=d.dtype)
+        )
+    )(delta)
+    Phi_inv = dexp_inv(delta)
 
     nv = None if kf.valid is None else num_valid(kf)
 
     def residual(V):
         return _local_residual(
-            V, delta, h, Phi, Phi_inv, kf.twist_start, kf.twist_end, nv
+            V, delta, h, Phi, Phi_inv, dPhi, kf.twist_start, kf.twist_end, nv
         )
 
     def newton(i, carry):
