@@ -41,15 +41,15 @@ PROGRAMS = {
         8.0,
         "VMAP(kfb)",
     ),
-    "klein": (
-        "`sj.min_accel(kf, sj.Klein())`",
-        10.0,
-        "sj.min_accel(kf, sj.Klein()).pose(ts)",
-    ),
     "vmap64_opts": (
         "the same, `jit(..., compiler_options=sj.compiler_options())`",
         8.0,
         "VMAP_OPTS(kfb)",
+    ),
+    "klein": (
+        "`sj.min_accel(kf, sj.Klein())`",
+        10.0,
+        "sj.min_accel(kf, sj.Klein()).pose(ts)",
     ),
     "grad": ("`jax.grad` of a loss through `min_accel`", 15.0, "GRAD(kf.poses)"),
     "grad_opts": (
@@ -153,7 +153,8 @@ def main(argv=None):
     )
     args = ap.parse_args(argv)
     results = {}
-    for name in args.only.split(","):
+    # (--only "" measures nothing: the table is written from the stored labels.)
+    for name in [n for n in args.only.split(",") if n]:
         lat, run = run_one(name, os.path.abspath(args.root))
         results[name] = (lat, run)
         if args.ir:
@@ -171,7 +172,8 @@ def main(argv=None):
             table = json.load(f)
     except (OSError, ValueError):
         table = {}
-    table[args.label] = {k: list(v) for k, v in results.items()}
+    if results:
+        table[args.label] = {k: list(v) for k, v in results.items()}
     with open(store, "w") as f:
         json.dump(table, f, indent=1)
     sys.path.insert(0, HERE)
@@ -201,7 +203,11 @@ def main(argv=None):
         f"--label LABEL [--ir]`, one fresh process per program, no persistent "
         "cache. Latency = first call − second call. IR lines: unoptimised LLVM "
         "IR that XLA generated for the first call (a second process with XLA's "
-        "dumps on), independent of the machine's load.\n\n" + "\n".join(lines)
+        "dumps on), independent of the machine's load; a program compiled with "
+        "`sj.compiler_options()` (XLA's classic CPU emitter) emits more IR and "
+        "compiles it faster, so compare IR within a row. Labels measured in one "
+        "sitting, in column order (`--root` a worktree for an earlier commit).\n\n"
+        + "\n".join(lines)
     )
     write_section(args.out, TITLE, body)
 
