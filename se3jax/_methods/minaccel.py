@@ -467,7 +467,8 @@ def min_accel(
             f"min_accel: metric must be a se3jax metric (ParkBrockett, Klein, "
             f"LeftInvariant), got {type(metric).__name__}"
         )
-    splits = metric.product_parts() is not None and scheme == "hermite"
+    # (Structure only: eval_shape runs no device computation.)
+    splits = jax.eval_shape(metric.product_parts) is not None and scheme == "hermite"
     dual = isinstance(metric, Klein) and scheme == "hermite"
     if decouple is None:
         decouple = splits or dual

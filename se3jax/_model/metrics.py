@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from se3jax._util.checks import is_concrete
@@ -120,8 +121,11 @@ class ParkBrockett(Metric):
         self.definite = None
         for name in ("alpha", "beta"):
             x = getattr(self, name)
-            if is_concrete(x) and not bool(jnp.all(jnp.isfinite(x) & (x != 0))):
-                what = "not finite" if not bool(jnp.all(jnp.isfinite(x))) else "zero"
+            if not is_concrete(x):
+                continue
+            v = np.asarray(x)  # host-side checks: no device program to compile
+            if not np.all(np.isfinite(v) & (v != 0)):
+                what = "not finite" if not np.all(np.isfinite(v)) else "zero"
                 raise ValueError(
                     f"ParkBrockett: {name} = {x.tolist()} is {what} (W = diag(αI, βI) "
                     "must be finite and nonsingular)"
