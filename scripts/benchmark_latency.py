@@ -9,7 +9,7 @@ compile and one run) minus the second call (one run), so what is left is what
 the compiler costs. Programs, on random spatial keyframe sets (n = 5, end
 twists): ``sj.min_accel(kf)`` with its defaults, Klein (Newton), ``jax.grad``
 of a loss through ``min_accel``, ``jax.jit(jax.vmap(sj.min_accel))`` at
-B = 64, and ``sj.expmap_spline``. The section gets one column per ``--label``
+B = 64, and ``sj.expmap_spline`` in both charts. The section gets one column per ``--label``
 (rows of earlier labels are kept, so a before/after pair measured in one
 sitting sits side by side). With ``--ir`` each program also runs once more
 with XLA's dumps on, and the lines of unoptimised LLVM IR it generated are
@@ -58,9 +58,14 @@ PROGRAMS = {
         "GRAD_OPTS(kf.poses)",
     ),
     "expmap": (
-        "`sj.expmap_spline(kf)`",
+        "`sj.expmap_spline(kf, chart='local')` (min_accel's warm start)",
         1.5,
         "sj.expmap_spline(kf, chart='local').pose(ts)",
+    ),
+    "expmap_global": (
+        "`sj.expmap_spline(kf)`, default (global) chart",
+        1.5,
+        "sj.expmap_spline(kf).pose(ts)",
     ),
 }
 

@@ -111,3 +111,28 @@ def test_compiler_options_and_their_fallback(monkeypatch):
         assert sj.compiler_options() == {}
     finally:
         _compile._supported.cache_clear()
+
+
+EAGER = {
+    "expmap_spline(local)": lambda kf: sj.expmap_spline(kf, chart="local"),
+    "expmap_spline(global)": lambda kf: sj.expmap_spline(kf),
+    "min_accel": lambda kf: sj.min_accel(kf),
+    "min_accel(status)": lambda kf: sj.min_accel(kf, checks="status"),
+}
+
+
+@pytest.mark.parametrize("name", list(EAGER))
+def test_an_eager_call_compiles_one_program(name):
+    # The call's own program and nothing else: input checks, statuses and
+    # conversions of Python arguments run on the host; evaluating the result
+    # compiles one more.
+    kf = random_keyframes(7, n=4)
+    jax.block_until_ready(kf.poses)
+    sj.compiler_options()  # the options probe (once per process) aside
+    jax.clear_caches()
+    with compile_counter() as count:
+        traj = jax.block_until_ready(EAGER[name](kf))
+        assert count[0] == 1
+        assert traj.message == ""  # successful
+        jax.block_until_ready(traj.pose(np.linspace(0.0, 1.0, 5)))
+        assert count[0] == 2

@@ -24,6 +24,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.lax.linalg import tridiagonal_solve
 from jaxtyping import Array
 
@@ -32,11 +33,11 @@ from se3jax._model.keyframes import Keyframes
 from se3jax._model.ragged import num_valid
 from se3jax._model.trajectory import Trajectory
 from se3jax._model.validate import guard, with_status
-from se3jax._util.checks import check_value
+from se3jax._util.checks import check_value, is_concrete
 from se3jax._util.compile import entry_jit
 from se3jax.lie.se3 import dexp, dexp_inv, inverse, log
-from se3jax.lie.so3 import sq_norm
-from se3jax.lie.taylor import sinc
+from se3jax.lie.so3 import skew, sq_norm
+from se3jax.lie.taylor import coef_k, sinc
 
 __all__ = ["expmap_spline", "hermite_coeffs"]
 
@@ -235,6 +236,22 @@ def _local_residual(V, delta, h, Phi, Phi_inv, dPhi, v_start, v_end, nv=None):
     return jnp.where(i > nv - 1, V, rows)
 
 
+def _inverse_from_blocks(Phi: Array, xi: Array) -> Array:
+    """``Φ(ξ)⁻¹`` from ``Φ = [[J, 0], [Q, J]]``: ``[[J⁻¹, 0], [−J⁻¹QJ⁻¹, J⁻¹]]``.
+
+    Equals ``dexp_inv(ξ)``; reusing Φ's coupling block Q spares a second
+    evaluation of its coefficient family.
+    """
+    W = skew(xi[..., :3])
+    k = coef_k(sq_norm(xi[..., :3]))[..., None, None]
+    Ji = jnp.eye(3, dtype=xi.dtype) + 0.5 * W + k * (W @ W)
+    lower = -Ji @ Phi[..., 3:, :3] @ Ji
+    zero = jnp.zeros_like(Ji)
+    return jnp.concatenate(
+        [jnp.concatenate([Ji, zero], -1), jnp.concatenate([lower, Ji], -1)], -2
+    )
+
+
 @functools.partial(entry_jit, static_argnums=1)
 def local_chart_spline(kf: Keyframes, newton_iters: int) -> Trajectory:
     poses = kf.poses
@@ -246,7 +263,7 @@ def local_chart_spline(kf: Keyframes, newton_iters: int) -> Trajectory:
             jnp.eye(6, dtype=d.dtype)
         )
     )(delta)
-    Phi_inv = dexp_inv(delta)
+    Phi_inv = _inverse_from_blocks(Phi, delta)
 
     nv = None if kf.valid is None else num_valid(kf)
 
@@ -329,7 +346,9 @@ def expmap_spline(
     if chart == "local":
         return with_status(local_chart_spline(kf, _NEWTON_ITERS), status)
     traj = _global(kf)
+    ok = traj.info["chart_ok"]
+    bad = np.logical_not(np.asarray(ok)) if is_concrete(ok) else ~ok  # host if it can
     if checks == "status":
-        return with_status(traj, status, ~traj.info["chart_ok"])
-    traj = check_value(traj, ~traj.info["chart_ok"], _GLOBAL_CHART_ERROR)
+        return with_status(traj, status, bad)
+    traj = check_value(traj, bad, _GLOBAL_CHART_ERROR)
     return with_status(traj, status)

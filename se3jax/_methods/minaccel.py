@@ -37,7 +37,7 @@ from se3jax._solver.descent import (
 )
 from se3jax._solver.implicit import element_terms, implicit_solution, structured
 from se3jax._solver.results import RESULTS
-from se3jax._util.checks import is_concrete
+from se3jax._util.checks import as_array, is_concrete
 from se3jax._util.chunks import in_chunks
 from se3jax._util.compile import at_top_level, compiler_options
 
@@ -517,7 +517,7 @@ def min_accel(
     tol = default_tol(kf.dtype) if tol is None else tol
     if is_concrete(tol) and not (np.ndim(tol) == 0 and np.isfinite(tol) and tol >= 0):
         raise ValueError(f"min_accel: tol must be a finite number ≥ 0, got {tol!r}")
-    tol = jnp.asarray(tol, kf.dtype)
+    tol = as_array(tol, kf.dtype)
     kf, metric, status = guard(
         "min_accel",
         kf,
@@ -537,7 +537,7 @@ def min_accel(
     traj = solve(
         kf,
         metric,
-        (tol, jnp.asarray(max_iters, jnp.int32)),
+        (tol, as_array(max_iters, jnp.int32)),
         m=m,
         solver=solver,
         history_len=history_length(max_iters),

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
-from se3jax._util.checks import is_concrete
+from se3jax._util.checks import as_array, is_concrete
 from se3jax.lie.phi import cross as _cross
 from se3jax.lie.so3 import skew
 
@@ -116,8 +116,8 @@ class ParkBrockett(Metric):
     beta: Float[Array, ""]
 
     def __init__(self, alpha: ArrayLike = 1.0, beta: ArrayLike = 1.0):
-        self.alpha = jnp.asarray(alpha, dtype=jnp.result_type(float, alpha))
-        self.beta = jnp.asarray(beta, dtype=jnp.result_type(float, beta))
+        self.alpha = as_array(alpha, dtype=jnp.result_type(float, alpha))
+        self.beta = as_array(beta, dtype=jnp.result_type(float, beta))
         self.definite = None
         for name in ("alpha", "beta"):
             x = getattr(self, name)

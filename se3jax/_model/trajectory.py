@@ -72,8 +72,14 @@ class Trajectory(eqx.Module):
 
     def _locate(self, t: ArrayLike):
         t = jnp.asarray(t, dtype=self.knots.dtype)
+        # Comparing every time with every knot is a single fused kernel, smaller
+        # to compile than a binary search; the search where that would be large.
+        small = self.knots.size * t.size <= _COMPARE_ALL_MAX
+        method = "compare_all" if small else "scan"
         k = jnp.clip(
-            jnp.searchsorted(self.knots, t, side="right") - 1, 0, self._last_piece()
+            jnp.searchsorted(self.knots, t, side="right", method=method) - 1,
+            0,
+            self._last_piece(),
         )
         return k, t - self.knots[k]
 
@@ -181,6 +187,9 @@ class Trajectory(eqx.Module):
     def t1(self) -> Float[Array, ""]:
         """End time."""
         return self.knots[self._last_piece() + 1]
+
+
+_COMPARE_ALL_MAX = 1 << 16  # knots x times below which _locate compares all
 
 
 # One compiled program per evaluation (and shape) when called eagerly, instead

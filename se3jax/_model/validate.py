@@ -264,28 +264,35 @@ def _raise(fn: str, msgs: list[str]) -> None:
 # -- traced: fault codes, staged errors, placeholders ------------------------------
 
 
-def fault_code(kf, metric=None, need_spd=False, extra=None):
-    """``(code, first keyframe index or −1, message index)`` of a single set (jnp)."""
-    sg = jax.lax.stop_gradient
-    poses, times = sg(kf.poses), sg(kf.times)
+def fault_code(kf, metric=None, need_spd=False, extra=None, xp=jnp):
+    """``(code, first keyframe index or −1, message index)`` of a single set.
+
+    ``xp``: ``jax.numpy`` (traced values), or ``numpy`` for concrete ones
+    checked on the host.
+    """
+    if xp is jnp:
+        kf, metric = jax.lax.stop_gradient((kf, metric))
+    else:
+        kf, metric = jax.tree.map(np.asarray, (kf, metric))
+    poses, times = kf.poses, kf.times
     n = poses.shape[-3]
-    flags, _ = _kf_flags(jnp, poses, times, tolerance(poses.dtype))
-    F = jnp.stack(flags)  # (K, n)
-    mflags, _ = _metric_flags(jnp, sg(metric), need_spd, poses.dtype)
-    set_flags = [*_twist_flags(jnp, sg(kf)), *mflags]
-    set_flags.append(jnp.asarray(False) if extra is None else extra)
-    allf = jnp.concatenate([jnp.any(F, -1), jnp.stack(set_flags)])
-    bits = jnp.asarray([1 << k for k in range(len(_KINDS))], jnp.int32)
-    code = jnp.sum(jnp.where(allf, bits, 0)).astype(jnp.int32)
-    kind = jnp.argmax(allf)
+    flags, _ = _kf_flags(xp, poses, times, tolerance(poses.dtype))
+    F = xp.stack(flags)  # (K, n)
+    mflags, _ = _metric_flags(xp, metric, need_spd, poses.dtype)
+    set_flags = [*_twist_flags(xp, kf), *mflags]
+    set_flags.append(xp.asarray(False) if extra is None else extra)
+    allf = xp.concatenate([xp.any(F, -1), xp.stack(set_flags)])
+    bits = xp.asarray([1 << k for k in range(len(_KINDS))], xp.int32)
+    code = xp.sum(xp.where(allf, bits, 0)).astype(xp.int32)
+    kind = xp.argmax(allf)
     K = len(_KF_KINDS)
-    kf_idx = jnp.argmax(F[jnp.minimum(kind, K - 1)])
-    is_kf = jnp.any(allf) & (kind < K)
-    index = jnp.where(is_kf, kf_idx, -1).astype(jnp.int32)
-    msg = jnp.where(is_kf, kind * n + kf_idx, K * n + kind - K)
+    kf_idx = xp.argmax(F[xp.minimum(kind, K - 1)])
+    is_kf = xp.any(allf) & (kind < K)
+    index = xp.where(is_kf, kf_idx, -1).astype(xp.int32)
+    msg = xp.where(is_kf, kind * n + kf_idx, K * n + kind - K)
     # Under vmap equinox reports the message of the largest index in the batch:
     # good members must not outbid the bad ones.
-    msg = jnp.where(jnp.any(allf), msg, 0)
+    msg = xp.where(xp.any(allf), msg, 0)
     return code, index, msg
 
 
@@ -365,8 +372,17 @@ def guard(
         _raise(fn, msgs)
         if kf_concrete and m_concrete:
             return kf, metric, ok_status()
-    code, index, msg = fault_code(kf, metric, need_spd)
+    concrete = kf_concrete and m_concrete
+    code, index, msg = fault_code(kf, metric, need_spd, xp=np if concrete else jnp)
     ok = code == 0
+    if concrete and ok:  # checks="status" on good concrete input: nothing to stage
+        return (
+            kf,
+            metric,
+            jax.device_put(
+                {"input_ok": ok, "input_fault": code, "input_fault_index": index}
+            ),
+        )
     if checks == "raise":
         kf, metric = eqx.branched_error_if(
             (kf, metric), ~ok, msg, _staged_messages(fn, kf.n)
@@ -379,11 +395,17 @@ def guard(
 
 def ok_status() -> dict:
     """The status of inputs checked eagerly (all good)."""
+    # device_put of host values compiles nothing (jnp.asarray of a Python
+    # scalar compiles a conversion program).
     return {
-        "input_ok": jnp.asarray(True),
-        "input_fault": jnp.asarray(0, jnp.int32),
-        "input_fault_index": jnp.asarray(-1, jnp.int32),
+        "input_ok": jax.device_put(np.asarray(True)),
+        "input_fault": jax.device_put(np.asarray(0, np.int32)),
+        "input_fault_index": jax.device_put(np.asarray(-1, np.int32)),
     }
+
+
+# The statistics result_code reads.
+_RESULT_KEYS = ("converged", "stalled", "is_minimum")
 
 
 def with_status(
@@ -395,17 +417,26 @@ def with_status(
     """``traj`` with the status merged into its info (``converged`` &= input_ok).
 
     Also sets ``info["result"]``, the :class:`~se3jax._solver.results.RESULTS` code
-    (``minimum``: a certified non-minimum is a fault).
+    (``minimum``: a certified non-minimum is a fault). Concrete values (an
+    eager call) are merged on the host, so that no small program is compiled
+    for them; traced ones in the caller's program.
     """
+    used = {k: traj.info[k] for k in _RESULT_KEYS if k in traj.info}
+    parts = (used, status, extra_fault)
+    host = all(is_concrete(x) for x in jax.tree.leaves(parts))
+    xp = np if host else jnp
+    if host:
+        used, status, extra_fault = jax.tree.map(np.asarray, parts)
     status = dict(status)
     if extra_fault is not None:
-        status["input_fault"] = status["input_fault"] | jnp.where(
+        status["input_fault"] = status["input_fault"] | xp.where(
             extra_fault, GLOBAL_CHART, 0
-        ).astype(jnp.int32)
+        ).astype(xp.int32)
         status["input_ok"] = status["input_ok"] & ~extra_fault
-    info = dict(traj.info)
-    info.update(status)
-    if "converged" in info:
-        info["converged"] = info["converged"] & status["input_ok"]
-    info["result"] = result_code(info, minimum)
-    return eqx.tree_at(lambda t: t.info, traj, info)
+    merged = {**used, **status}
+    if "converged" in merged:
+        merged["converged"] = merged["converged"] & status["input_ok"]
+    merged["result"] = result_code(merged, minimum, xp)
+    if host:
+        merged = jax.device_put(merged)
+    return eqx.tree_at(lambda t: t.info, traj, {**traj.info, **merged})

@@ -17,6 +17,7 @@ import dataclasses
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 __all__ = ["RESULTS", "Statistics", "result_code", "result_item"]
@@ -53,11 +54,11 @@ _MEMBERS = (
 )
 
 
-def _code(item) -> Int[Array, ""]:
-    return jnp.asarray(item._value, jnp.int32)
+def _code(item, xp=jnp) -> Int[Array, ""]:
+    return xp.asarray(item._value, xp.int32)
 
 
-def result_code(info: dict, minimum: bool = False) -> Int[Array, ""]:
+def result_code(info: dict, minimum: bool = False, xp=jnp) -> Int[Array, ""]:
     """The :class:`RESULTS` index for a method's ``info``.
 
     Args:
@@ -67,24 +68,26 @@ def result_code(info: dict, minimum: bool = False) -> Int[Array, ""]:
         minimum: the call asked for a minimum (a minimising solver on a
             definite metric), so a certified non-minimum is a fault; a
             Newton solve of the Klein form finds a saddle by design.
+        xp: ``jax.numpy``, or ``numpy`` for concrete statistics merged on the
+            host (an eager call then compiles no small program for them).
     """
-    code = _code(RESULTS.successful)
+    code = _code(RESULTS.successful, xp)
     if "converged" in info:
-        unconverged = jnp.where(
+        unconverged = xp.where(
             info.get("stalled", False),
-            _code(RESULTS.stalled),
-            _code(RESULTS.max_steps_reached),
+            _code(RESULTS.stalled, xp),
+            _code(RESULTS.max_steps_reached, xp),
         )
-        code = jnp.where(info["converged"], code, unconverged)
+        code = xp.where(info["converged"], code, unconverged)
         if minimum and "is_minimum" in info:
-            code = jnp.where(
+            code = xp.where(
                 info["converged"] & ~info["is_minimum"],
-                _code(RESULTS.not_a_minimum),
+                _code(RESULTS.not_a_minimum, xp),
                 code,
             )
     if "input_ok" in info:
-        code = jnp.where(info["input_ok"], code, _code(RESULTS.bad_input))
-    return code.astype(jnp.int32)
+        code = xp.where(info["input_ok"], code, _code(RESULTS.bad_input, xp))
+    return code.astype(xp.int32)
 
 
 def _scalar_item(code):
@@ -96,6 +99,12 @@ def _scalar_item(code):
 
 def result_item(code: Int[Array, "*b"]) -> RESULTS:
     """The :class:`RESULTS` member(s) for an ``info["result"]`` code (any shape)."""
+    if not isinstance(code, jax.core.Tracer) and np.ndim(code) == 0:
+        # A concrete code: the member itself, looked up on the host.
+        value = int(np.asarray(code))
+        for member in _MEMBERS:
+            if int(member._value) == value:
+                return member
     code = jnp.asarray(code, jnp.int32)
     if code.ndim == 0:
         return _scalar_item(code)

@@ -6,14 +6,22 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import ArrayLike, PyTree
+from jaxtyping import Array, ArrayLike, PyTree
 
-__all__ = ["check_value", "is_concrete"]
+__all__ = ["as_array", "check_value", "is_concrete"]
 
 
 def is_concrete(x: ArrayLike) -> bool:
     """True when ``x`` has a value now (not a tracer inside jit/vmap/grad)."""
     return not isinstance(x, jax.core.Tracer)
+
+
+def as_array(x: ArrayLike, dtype=None) -> Array:
+    """``jnp.asarray(x, dtype)``; a host value (Python or NumPy) is placed by
+    ``jax.device_put``, which, unlike a conversion, compiles no small program."""
+    if isinstance(x, (bool, int, float, complex, np.ndarray, np.generic)):
+        return jax.device_put(np.asarray(x, dtype=dtype))
+    return jnp.asarray(x, dtype=dtype)
 
 
 def check_value(x: PyTree, bad: ArrayLike, message: str) -> PyTree:

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from se3jax.lie import taylor as tl
-from se3jax.lie.so3 import eye_like, skew, so3_exp, so3_log, sq_norm, unskew
+from se3jax.lie.so3 import eye_like, skew, so3_log, sq_norm, unskew
 
 __all__ = [
     "Ad",
@@ -109,8 +109,8 @@ def exp(xi: Float[Array, "*b 6"]) -> Float[Array, "*b 4 4"]:
     W = skew(w)
     W2 = W @ W
     F = tl.coefficients(t2)[..., None, None, :]
-    b, c = F[..., 1], F[..., 2]
-    R = so3_exp(w)
+    a, b, c = F[..., 0], F[..., 1], F[..., 2]
+    R = eye_like(w) + a * W + b * W2  # Rodrigues, from the same coefficients
     V = eye_like(w) + b * W + c * W2
     return compose(R, jnp.einsum("...ij,...j->...i", V, v))
 
