@@ -99,7 +99,7 @@ def test_family_rejects_bad_members():
         tl.family(0)
 
 
-@pytest.mark.parametrize("name", FUNCTIONS)
+@pytest.mark.parametrize("name", [*FUNCTIONS, "coef_k"])
 def test_derivative_rule_against_finite_differences(name):
     # Independent of the series: central differences of the values.
     f = getattr(tl, name)
@@ -118,3 +118,45 @@ def test_shapes_and_vmap(batch, dtype):
         assert y.shape == batch and y.dtype == dtype
         g = jax.grad(lambda z, f=f: jnp.sum(f(z)))(x)
         assert g.shape == batch and g.dtype == dtype
+
+
+def _bernoulli(n):
+    B = [Fraction(1)] + [Fraction(0)] * n
+    for m in range(1, n + 1):
+        B[m] = -sum(
+            Fraction(factorial(m + 1), factorial(k) * factorial(m + 1 - k)) * B[k]
+            for k in range(m)
+        ) / (m + 1)
+    return B
+
+
+def test_coef_k_and_three_derivatives_match_the_series(dtype):
+    # k(s) = (1 − (θ/2)cot(θ/2))/θ² = Σ_j B_{2j+2}/(2j+2)! (−s)^j; its
+    # derivatives from the rational rule k' = (1 − 12k + 4sk²)/(8s) above its
+    # switch, an 18-term polynomial below (radius 4π²: θ ≤ 4 here).
+    B = _bernoulli(130)
+    w = lambda j: B[2 * j + 2] / factorial(2 * j + 2)  # noqa: E731
+    s = [x for x in S if x <= 16.1]
+    x = jnp.asarray(s, dtype)
+    f64 = dtype == np.float64
+    # (Autodiff of the trigonometric formula lost 6e-6 of the third
+    # derivative in float64, 1e-4 of the second in float32.)
+    tol = [5e-14, 1e-13, 5e-12, 3e-10] if f64 else [5e-7, 3e-6, 3e-5, None]
+    f = tl.coef_k
+    for order in range(4):
+        if tol[order] is not None:
+            ref = np.array(
+                [
+                    _series(w, float(v), order, terms=60)
+                    for v in np.asarray(x, np.float64)
+                ]
+            )
+            got = np.asarray(jax.vmap(f)(x), np.float64)
+            err = np.abs(got - ref) / np.abs(ref)
+            assert np.all(np.isfinite(got)), order
+            assert np.max(err) < tol[order], (
+                order,
+                s[int(np.argmax(err))],
+                np.max(err),
+            )
+        f = jax.grad(f)

@@ -29,8 +29,10 @@ Where the scheme and metric allow (:func:`structured`), ``∂_θ ∇_z e · θ̇
 no autodiff: a keyframe pose or end twist is a fixed variable, so its column
 of the exact (unmasked) element Hessian is the derivative along it; the step
 lengths and the metric's parameters enter through closed-form mixed terms of
-the element Hessian (``energy_hessian(mixed=True)``). Otherwise the gradient is
-differentiated by forward mode.
+the element Hessian (``energy_hessian(mixed=True)``), formed only when the
+times or the metric carry a tangent (the rule sees JAX's symbolic zeros, so a
+gradient in the poses alone compiles no mixed terms). Otherwise the gradient
+is differentiated by forward mode.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.custom_derivatives import SymbolicZero
 from jaxtyping import Array
 
 from se3jax._linalg.operator import BandedOperator
@@ -63,12 +66,34 @@ def structured(scheme, metric) -> bool:
     return hasattr(scheme, "fixed_tangent") and scheme.has_mixed_terms(metric)
 
 
-def element_terms(p: Problem, state) -> ElementTerms:
-    """:class:`ElementTerms` at ``state`` (the scheme's ``energy_hessian(mixed=True)``)."""
-    _, g, H, Gh, Gw = jax.vmap(
-        lambda loc, d: p.scheme.energy_hessian(loc, d, p.metric, mixed=True)
+def element_terms(p: Problem, state, mixed: bool = True) -> ElementTerms:
+    """:class:`ElementTerms` at ``state`` (the scheme's ``energy_hessian``).
+
+    ``mixed`` (static): also the mixed terms; without them ``Gh`` and ``Gw``
+    are None (a derivative along the poses and end twists alone).
+    """
+    out = jax.vmap(
+        lambda loc, d: p.scheme.energy_hessian(loc, d, p.metric, mixed=mixed)
     )(windows(p, state), p.h)
-    return ElementTerms(H, g, Gh, Gw)
+    _, g, H, *rest = out
+    return ElementTerms(H, g, *(rest if mixed else (None, None)))
+
+
+def _is_zero(t) -> bool:
+    return isinstance(t, SymbolicZero)
+
+
+def _instantiate(tree):
+    # Symbolic zero tangents as arrays, for the code that reads every tangent.
+    def leaf(t):
+        if not _is_zero(t):
+            return t
+        aval = t.aval
+        if aval.dtype == jax.dtypes.float0:
+            return np.zeros(aval.shape, jax.dtypes.float0)
+        return jnp.zeros(aval.shape, aval.dtype)
+
+    return jax.tree.map(leaf, tree, is_leaf=_is_zero)
 
 
 def _zero_tangent(x):
@@ -119,10 +144,16 @@ def implicit_solution(
     def solve(kf, metric, controls):
         return run(kf, metric, controls)[:2]
 
-    @solve.defjvp
     def solve_jvp(primals, tangents):
         kf, metric, controls = primals
         dkf, dmetric, _ = tangents
+        # Symbolic zeros tell which inputs move: where neither the times nor
+        # the metric do, the gradient's mixed terms are not formed at all.
+        moving_h = not _is_zero(dkf.times)
+        dmetric_leaves = [
+            t for t in jax.tree.leaves(dmetric, is_leaf=_is_zero) if not _is_zero(t)
+        ]
+        dkf, dmetric = _instantiate((dkf, dmetric))
         state, info, hessian = run(kf, metric, controls)
         state = jax.lax.stop_gradient(state)
 
@@ -136,16 +167,19 @@ def implicit_solution(
             # Hessian's columns there, in the step lengths and the metric the
             # scheme's mixed terms. No second-order autodiff in the rule.
             p = problem(kf, metric)
+            mixed = moving_h or bool(dmetric_leaves)
             if isinstance(hessian, ElementTerms):
                 terms = jax.lax.stop_gradient(hessian)
             else:
-                terms = element_terms(p, state)
+                terms = element_terms(p, state, mixed)
             operator = BandedOperator.from_elements(terms.H, scheme.width, p.mask)
             zeta = scheme.windows_vector(fixed_tangent(state, kf, dkf))
-            dh = jax.jvp(lambda k: problem(k, metric).h.h, (kf,), (dkf,))[1]
-            g_loc = jnp.einsum("eij,ej->ei", terms.H, zeta) + terms.Gh * dh[:, None]
-            leaves = [jnp.asarray(t).reshape(-1) for t in jax.tree.leaves(dmetric)]
-            if leaves:  # the metric's parameters, flattened in leaf order
+            g_loc = jnp.einsum("eij,ej->ei", terms.H, zeta)
+            if moving_h:
+                dh = jax.jvp(lambda k: problem(k, metric).h.h, (kf,), (dkf,))[1]
+                g_loc = g_loc + terms.Gh * dh[:, None]
+            if dmetric_leaves:  # the metric's parameters, flattened in leaf order
+                leaves = [jnp.asarray(t).reshape(-1) for t in jax.tree.leaves(dmetric)]
                 g_loc = g_loc + terms.Gw @ jnp.concatenate(leaves)
             g_dot = assemble_vector(p, g_loc, num_nodes)
         else:
@@ -168,4 +202,5 @@ def implicit_solution(
         _, state_dot = jax.jvp(place, (kf, z0), (dkf, z_dot))
         return (state, info), (state_dot, jax.tree.map(_zero_tangent, info))
 
+    solve.defjvp(solve_jvp, symbolic_zeros=True)
     return solve

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import functools
 import math
+from fractions import Fraction
 
 import jax
 import jax.numpy as jnp
@@ -89,23 +90,59 @@ def _branch(t2: Array, direct, coefs: tuple[float, ...]) -> Array:
     return jnp.where(small, _poly(t2, coefs), direct(t_safe))
 
 
+@functools.cache
+def _k_series(terms: int) -> tuple[float, ...]:
+    # k(s) = Σ_j (−1)^j B_{2j+2} s^j / (2j+2)!, B the Bernoulli numbers
+    # (from x cot x = Σ_n (−4)^n B_{2n} x^{2n} / (2n)!); radius 4π².
+    B = [Fraction(1)]
+    for m in range(1, 2 * terms + 1):
+        B.append(-sum(math.comb(m + 1, j) * B[j] for j in range(m)) / (m + 1))
+    return tuple(
+        float((-1) ** j * B[2 * j + 2] / math.factorial(2 * j + 2))
+        for j in range(terms)
+    )
+
+
+_K_COEFS = _k_series(6)
+# k' switches to the rational rule where its cancellation (≈ 90/θ² per
+# order) is mild: θ = 1 (float64) or 2 (float32), where the series (ratio
+# θ²/4π²) is exact to rounding with 12 and 8 terms.
+def _k_slope(dtype) -> tuple[float, tuple[float, ...]]:
+    f64 = jnp.finfo(dtype).bits >= 64
+    coefs = _k_series(12 if f64 else 8)
+    return (1.0 if f64 else 4.0), tuple(j * c for j, c in enumerate(coefs) if j)
+
+
+@jax.custom_jvp
 def coef_k(t2: Float[Array, "*b"]) -> Float[Array, "*b"]:
     """``(1 − (θ/2) cot(θ/2)) / θ²`` as a function of ``θ²``.
 
     The ω̂² coefficient of the inverse SO(3) Jacobian. Written with ``cot(θ/2)``
     rather than ``(1 + cos θ) / (2θ sin θ)`` so that it stays finite at θ = π
     (it is singular only at θ = 2π, outside the range of ``log``).
+
+    Differentiable to any order in closed form: ``k' = (1 − 12k + 4θ²k²) /
+    (8θ²)`` (from ``(x cot x)' = cot x − x csc²x``), the derivative of the
+    Taylor polynomial below the threshold; higher derivatives differentiate
+    that rational expression, never the trigonometry.
     """
 
     def direct(t):
         h = t / 2
         return (1 - h * jnp.cos(h) / jnp.sin(h)) / (t * t)
 
-    return _branch(
-        t2,
-        direct,
-        (1 / 12, 1 / 720, 1 / 30240, 1 / 1209600, 1 / 47900160, 691 / 1307674368000),
-    )
+    return _branch(t2, direct, _K_COEFS)
+
+
+@coef_k.defjvp
+def _coef_k_jvp(primals, tangents):
+    (t2,), (dt2,) = primals, tangents
+    k = coef_k(t2)
+    switch, slope = _k_slope(t2.dtype)
+    small = t2 < switch
+    s = jnp.where(small, jnp.ones_like(t2), t2)  # the rational branch's safe θ²
+    direct = (1 - 12 * k + 4 * s * k * k) / (8 * s)
+    return k, jnp.where(small, _poly(t2, slope), direct) * dt2
 
 
 # -- the family, evaluated together (module docstring) ------------------------
