@@ -104,6 +104,8 @@ def _k_series(terms: int) -> tuple[float, ...]:
 
 
 _K_COEFS = _k_series(6)
+
+
 # k' switches to the rational rule where its cancellation (≈ 90/θ² per
 # order) is mild: θ = 1 (float64) or 2 (float32), where the series (ratio
 # θ²/4π²) is exact to rounding with 12 and 8 terms.
