@@ -86,21 +86,23 @@ def quat_from_matrix(R: Float[Array, "*b 3 3"]) -> Float[Array, "*b 4"]:
     s10 = R[..., 1, 0] + R[..., 0, 1]
     s02 = R[..., 0, 2] + R[..., 2, 0]
     s21 = R[..., 2, 1] + R[..., 1, 2]
-    pivots = (1 + tr, 1 + 2 * r00 - tr, 1 + 2 * r11 - tr, 1 + 2 * r22 - tr)
-    # Each candidate is (4q_i²) scaled: q = candidate / (2 sqrt(pivot)).
-    cands = (
-        (pivots[0], d21, d02, d10),
-        (d21, pivots[1], s10, s02),
-        (d02, s10, pivots[2], s21),
-        (d10, s02, s21, pivots[3]),
+    pivots = jnp.stack(
+        [1 + tr, 1 + 2 * r00 - tr, 1 + 2 * r11 - tr, 1 + 2 * r22 - tr], -1
     )
-    # The first largest pivot, by selects (smaller to compile than a gather).
-    piv, row = pivots[0], jnp.stack(cands[0], -1)
-    for p, c in zip(pivots[1:], cands[1:], strict=True):
-        take = p > piv
-        piv = jnp.where(take, p, piv)
-        row = jnp.where(take[..., None], jnp.stack(c, -1), row)
-    q = row / (2 * jnp.sqrt(jnp.maximum(piv, jnp.finfo(R.dtype).tiny)))[..., None]
+    # Each candidate is (4q_i²) scaled: q = candidate / (2 sqrt(pivot)).
+    cand = jnp.stack(
+        [
+            jnp.stack([1 + tr, d21, d02, d10], -1),
+            jnp.stack([d21, 1 + 2 * r00 - tr, s10, s02], -1),
+            jnp.stack([d02, s10, 1 + 2 * r11 - tr, s21], -1),
+            jnp.stack([d10, s02, s21, 1 + 2 * r22 - tr], -1),
+        ],
+        -2,
+    )
+    k = jnp.argmax(pivots, axis=-1)
+    piv = jnp.take_along_axis(pivots, k[..., None], axis=-1)
+    row = jnp.take_along_axis(cand, k[..., None, None], axis=-2)[..., 0, :]
+    q = row / (2 * jnp.sqrt(jnp.maximum(piv, jnp.finfo(R.dtype).tiny)))
     return jnp.where(q[..., :1] < 0, -q, q)
 
 
