@@ -1,7 +1,7 @@
 """First-call latency: what a user waits for before the first answer.
 
 Usage: python scripts/benchmark_latency.py [--out BENCHMARKS.md] [--only NAME,...]
-       [--label LABEL] [--root CHECKOUT] [--print]
+       [--label LABEL] [--root CHECKOUT] [--repeat N] [--print]
 
 Each program runs in a fresh Python process with JAX's persistent compilation
 cache off and float64 on. The latency is the first call (trace, lowering, XLA
@@ -24,6 +24,7 @@ import glob
 import json
 import os
 import re
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -156,15 +157,32 @@ def main(argv=None):
         default=os.path.join(HERE, ".latency.json"),
         help="where the labels measured so far are kept (default: %(default)s)",
     )
+    ap.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        help="fresh processes per program (default: 1); the table shows medians",
+    )
+    ap.add_argument(
+        "--append",
+        action="store_true",
+        help="add the samples to the label's stored ones instead of replacing "
+        "them: alternate two --root/--label pairs with it to interleave a "
+        "before/after comparison",
+    )
     args = ap.parse_args(argv)
+    root = os.path.abspath(args.root)
     results = {}
     # (--only "" measures nothing: the table is written from the stored labels.)
     for name in [n for n in args.only.split(",") if n]:
-        lat, run = run_one(name, os.path.abspath(args.root))
-        results[name] = (lat, run)
-        if args.ir:
-            results[name] += (ir_lines(name, os.path.abspath(args.root)),)
-        extra = f"   IR {results[name][2]:8d} lines" if args.ir else ""
+        samples = [list(run_one(name, root)) for _ in range(args.repeat)]
+        results[name] = {
+            "samples": samples,
+            "ir": ir_lines(name, root) if args.ir else None,
+        }
+        lat = statistics.median(x[0] for x in samples)
+        run = statistics.median(x[1] for x in samples)
+        extra = f"   IR {results[name]['ir']:8d} lines" if args.ir else ""
         print(
             f"{name:10s} latency {lat:7.2f} s   run {run * 1e3:8.1f} ms{extra}",
             flush=True,
@@ -178,7 +196,14 @@ def main(argv=None):
     except (OSError, ValueError):
         table = {}
     if results:
-        table[args.label] = {k: list(v) for k, v in results.items()}
+        entry = table.setdefault(args.label, {}) if args.append else {}
+        for name, r in results.items():
+            old = entry.get(name)
+            if args.append and old:
+                r["samples"] = old["samples"] + r["samples"]
+                r["ir"] = r["ir"] if r["ir"] is not None else old.get("ir")
+            entry[name] = r
+        table[args.label] = entry
     with open(store, "w") as f:
         json.dump(table, f, indent=1)
     sys.path.insert(0, HERE)
@@ -187,7 +212,7 @@ def main(argv=None):
     labels = list(table)
 
     def columns(lab):
-        with_ir = any(len(r) > 2 for r in table[lab].values())
+        with_ir = any(r.get("ir") is not None for r in table[lab].values())
         return "latency / run" + (" / IR lines" if with_ir else "")
 
     head = "| program | budget | " + " | ".join(
@@ -198,21 +223,29 @@ def main(argv=None):
         cells = []
         for lab in labels:
             r = table[lab].get(name)
-            cell = "–" if r is None else f"{r[0]:.1f} s / {r[1] * 1e3:.1f} ms"
-            if r is not None and len(r) > 2:
-                cell += f" / {r[2] / 1000:.0f}k"
+            if r is None:
+                cells.append("–")
+                continue
+            lat = statistics.median(x[0] for x in r["samples"])
+            run = statistics.median(x[1] for x in r["samples"])
+            cell = f"{lat:.1f} s / {run * 1e3:.1f} ms"
+            if len(r["samples"]) > 1:
+                cell += f" (n = {len(r['samples'])})"
+            if r.get("ir") is not None:
+                cell += f" / {r['ir'] / 1000:.0f}k"
             cells.append(cell)
         lines.append(f"| {desc} | ≤ {budget:g} s | " + " | ".join(cells) + " |")
     body = (
         f"Machine: {machine()}.\n\nCommand: `python scripts/benchmark_latency.py "
-        f"--label LABEL [--ir]`, one fresh process per program, no persistent "
-        "cache. Latency = first call − second call. IR lines: unoptimised LLVM "
+        "--label LABEL [--repeat N] [--append] [--ir]`, one fresh process per "
+        "sample, no persistent cache; the median of n samples (n = 1 where not "
+        "shown). Latency = first call − second call. IR lines: unoptimised LLVM "
         "IR that XLA generated for the first call (a second process with XLA's "
         "dumps on), independent of the machine's load; a program compiled with "
         "`sj.compiler_options()` (XLA's classic CPU emitter) emits more IR and "
         "compiles it faster, so compare IR within a row. Labels measured in one "
-        "sitting, in column order (`--root` a worktree for an earlier commit).\n\n"
-        + "\n".join(lines)
+        "sitting, their samples interleaved with `--append` (`--root` a "
+        "worktree for an earlier commit).\n\n" + "\n".join(lines)
     )
     write_section(args.out, TITLE, body)
 

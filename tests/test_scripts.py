@@ -57,11 +57,15 @@ def test_latency_benchmark_writes_its_section(tmp_path):
     args = ["--only", "expmap", "--out", str(out), "--store", str(store)]
     load("benchmark_latency").main([*args, "--label", "one"])
     load("benchmark_latency").main([*args, "--label", "two"])
+    # A second sample of "one", interleaved after "two": the cell shows the median.
+    load("benchmark_latency").main([*args, "--label", "one", "--append"])
     text = out.read_text()
     assert "## First-call latency" in text and "Machine:" in text
-    (row,) = [r for r in text.splitlines() if r.startswith("| `sj.expmap_spline")]
+    local = "| `sj.expmap_spline(kf, chart='local')`"
+    (row,) = [r for r in text.splitlines() if r.startswith(local)]
     cells = [c.strip() for c in row.split("|")[3:-1]]  # one per label, in order
-    assert len(cells) == 2 and all(c.endswith(" ms") for c in cells), row
+    assert len(cells) == 2, row
+    assert cells[0].endswith(" ms (n = 2)") and cells[1].endswith(" ms"), row
     latency = [float(c.split(" s /")[0]) for c in cells]
     assert all(x > 0 for x in latency)
 
