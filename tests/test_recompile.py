@@ -118,14 +118,15 @@ EAGER = {
     "expmap_spline(global)": lambda kf: sj.expmap_spline(kf),
     "min_accel": lambda kf: sj.min_accel(kf),
     "min_accel(status)": lambda kf: sj.min_accel(kf, checks="status"),
+    "geodesic_path": lambda kf: sj.geodesic_path(kf),
 }
 
 
 @pytest.mark.parametrize("name", list(EAGER))
 def test_an_eager_call_compiles_one_program(name):
-    # The call's own program and nothing else: input checks, statuses and
-    # conversions of Python arguments run on the host; evaluating the result
-    # compiles one more.
+    # The call's own program and nothing else: input checks and conversions
+    # of Python arguments run on the host, the input status is merged inside
+    # the program; evaluating the result compiles one more.
     kf = random_keyframes(7, n=4)
     jax.block_until_ready(kf.poses)
     sj.compiler_options()  # the options probe (once per process) aside

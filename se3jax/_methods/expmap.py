@@ -344,11 +344,24 @@ def expmap_spline(
         )
     kf, _, status = guard("expmap_spline", kf, checks=checks)
     if chart == "local":
-        return with_status(local_chart_spline(kf, _NEWTON_ITERS), status)
-    traj = _global(kf)
+        return _local_entry(kf, _NEWTON_ITERS, status)
+    if checks == "status":
+        return _global_entry(kf, status, True)
+    traj = _global_entry(kf, status, False)
     ok = traj.info["chart_ok"]
     bad = np.logical_not(np.asarray(ok)) if is_concrete(ok) else ~ok  # host if it can
-    if checks == "status":
-        return with_status(traj, status, bad)
-    traj = check_value(traj, bad, _GLOBAL_CHART_ERROR)
-    return with_status(traj, status)
+    return check_value(traj, bad, _GLOBAL_CHART_ERROR)
+
+
+# The entry programs: the spline and the merge of the input status, one program
+# for an eager call.
+@functools.partial(entry_jit, static_argnums=1)
+def _local_entry(kf: Keyframes, newton_iters: int, status: dict) -> Trajectory:
+    return with_status(local_chart_spline(kf, newton_iters), status)
+
+
+@functools.partial(entry_jit, static_argnums=2)
+def _global_entry(kf: Keyframes, status: dict, chart_fault: bool) -> Trajectory:
+    # chart_fault: a chart that cannot represent the keyframes is an input fault.
+    traj = _global(kf)
+    return with_status(traj, status, ~traj.info["chart_ok"] if chart_fault else None)

@@ -134,10 +134,13 @@ def geodesic_path(
             f"geodesic_path: samples_per_segment must be an int >= 1, got {S!r}"
         )
     kf, _, status = guard("geodesic_path", kf, checks=checks)
-    if isinstance(metric, Klein):
-        traj = _screws(kf)
-    else:
-        traj = _park_brockett(kf, S)
+    return _entry(kf, isinstance(metric, Klein), S, status)
+
+
+@functools.partial(entry_jit, static_argnums=(1, 2))
+def _entry(kf: Keyframes, klein: bool, S: int, status: dict) -> Trajectory:
+    # The path and the merge of the input status: one program for an eager call.
+    traj = _screws(kf) if klein else _park_brockett(kf, S)
     return with_status(traj, status)
 
 

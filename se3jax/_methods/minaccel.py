@@ -203,7 +203,11 @@ def _solve_impl(
     certify,
     batch_chunk=None,
     dual=False,
+    status=None,
+    minimum=True,
 ):
+    # ``status``: the input checks' status, merged into the result inside this
+    # program (an eager call then compiles and dispatches nothing else).
     scheme = _SCHEMES[scheme_name]()
     # numpy (static): the implicit-derivative rule must not close over tracers.
     key_idx = np.arange(kf.n) * m
@@ -282,7 +286,7 @@ def _solve_impl(
             "min_accel-split",
             traj.num_pieces,
         )
-    return traj
+    return traj if status is None else with_status(traj, status, minimum=minimum)
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
@@ -323,6 +327,7 @@ def jitted_solve(top_level: bool = False):
             "certify",
             "batch_chunk",
             "dual",
+            "minimum",
         ),
         compiler_options=compiler_options() if top_level else None,
     )
@@ -543,10 +548,10 @@ def min_accel(
         history_len=history_length(max_iters),
         certify=bool(certify),
         batch_chunk=None if batch_chunk is None else int(batch_chunk),
+        status=status,
+        minimum=not (isinstance(metric, Klein) or metric.definite is False),
         **kw,
     )
-    minimum = not (isinstance(metric, Klein) or metric.definite is False)
-    traj = with_status(traj, status, minimum=minimum)
     if throw:
         result = traj.result
         traj = result.error_if(traj, result != RESULTS.successful)

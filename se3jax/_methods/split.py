@@ -32,6 +32,7 @@ from se3jax._methods.expmap import hermite_acc, hermite_coeffs, spline_slopes
 from se3jax._methods.so3hermite import RotationMetric, SO3HermiteScheme
 from se3jax._model.ragged import num_valid
 from se3jax._model.trajectory import Trajectory
+from se3jax._model.validate import with_status
 from se3jax._solver.descent import Newton, Problem, iterative_solve
 from se3jax._solver.implicit import element_terms, implicit_solution
 from se3jax._util.chunks import in_chunks
@@ -179,7 +180,10 @@ def _solve_split_impl(
     history_len,
     certify,
     batch_chunk=None,
+    status=None,
+    minimum=True,
 ):
+    # ``status``: merged into the result inside this program (as _solve_impl).
     from se3jax._methods.minaccel import node_times, solution_energy
 
     scheme = SO3HermiteScheme()
@@ -228,9 +232,10 @@ def _solve_split_impl(
     coeffs = jnp.concatenate([rc, jnp.zeros_like(rc)], -1)
     positions = _subdivide(cpos, jnp.diff(kf.times), m)
     pieces = None if kf.valid is None else (num_valid(kf) - 1) * m
-    return Trajectory(
+    traj = Trajectory(
         t_nodes, bases, coeffs, info, "min_accel-split", pieces, positions
     )
+    return traj if status is None else with_status(traj, status, minimum=minimum)
 
 
 @functools.cache
@@ -238,6 +243,13 @@ def jitted_split(top_level: bool = False):
     """The decoupled solve, jitted (see ``minaccel.jitted_solve`` for the two jits)."""
     return jax.jit(
         _solve_split_impl,
-        static_argnames=("m", "solver", "history_len", "certify", "batch_chunk"),
+        static_argnames=(
+            "m",
+            "solver",
+            "history_len",
+            "certify",
+            "batch_chunk",
+            "minimum",
+        ),
         compiler_options=compiler_options() if top_level else None,
     )

@@ -404,10 +404,6 @@ def ok_status() -> dict:
     }
 
 
-# The statistics result_code reads.
-_RESULT_KEYS = ("converged", "stalled", "is_minimum")
-
-
 def with_status(
     traj,
     status: dict,
@@ -417,26 +413,18 @@ def with_status(
     """``traj`` with the status merged into its info (``converged`` &= input_ok).
 
     Also sets ``info["result"]``, the :class:`~se3jax._solver.results.RESULTS` code
-    (``minimum``: a certified non-minimum is a fault). Concrete values (an
-    eager call) are merged on the host, so that no small program is compiled
-    for them; traced ones in the caller's program.
+    (``minimum``: a certified non-minimum is a fault). Called inside each
+    method's entry program, so that an eager call compiles nothing else.
     """
-    used = {k: traj.info[k] for k in _RESULT_KEYS if k in traj.info}
-    parts = (used, status, extra_fault)
-    host = all(is_concrete(x) for x in jax.tree.leaves(parts))
-    xp = np if host else jnp
-    if host:
-        used, status, extra_fault = jax.tree.map(np.asarray, parts)
     status = dict(status)
     if extra_fault is not None:
-        status["input_fault"] = status["input_fault"] | xp.where(
+        status["input_fault"] = status["input_fault"] | jnp.where(
             extra_fault, GLOBAL_CHART, 0
-        ).astype(xp.int32)
+        ).astype(jnp.int32)
         status["input_ok"] = status["input_ok"] & ~extra_fault
-    merged = {**used, **status}
-    if "converged" in merged:
-        merged["converged"] = merged["converged"] & status["input_ok"]
-    merged["result"] = result_code(merged, minimum, xp)
-    if host:
-        merged = jax.device_put(merged)
-    return eqx.tree_at(lambda t: t.info, traj, {**traj.info, **merged})
+    info = dict(traj.info)
+    info.update(status)
+    if "converged" in info:
+        info["converged"] = info["converged"] & status["input_ok"]
+    info["result"] = result_code(info, minimum)
+    return eqx.tree_at(lambda t: t.info, traj, info)

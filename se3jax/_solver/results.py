@@ -54,11 +54,11 @@ _MEMBERS = (
 )
 
 
-def _code(item, xp=jnp) -> Int[Array, ""]:
-    return xp.asarray(item._value, xp.int32)
+def _code(item) -> Int[Array, ""]:
+    return jnp.asarray(item._value, jnp.int32)
 
 
-def result_code(info: dict, minimum: bool = False, xp=jnp) -> Int[Array, ""]:
+def result_code(info: dict, minimum: bool = False) -> Int[Array, ""]:
     """The :class:`RESULTS` index for a method's ``info``.
 
     Args:
@@ -68,26 +68,24 @@ def result_code(info: dict, minimum: bool = False, xp=jnp) -> Int[Array, ""]:
         minimum: the call asked for a minimum (a minimising solver on a
             definite metric), so a certified non-minimum is a fault; a
             Newton solve of the Klein form finds a saddle by design.
-        xp: ``jax.numpy``, or ``numpy`` for concrete statistics merged on the
-            host (an eager call then compiles no small program for them).
     """
-    code = _code(RESULTS.successful, xp)
+    code = _code(RESULTS.successful)
     if "converged" in info:
-        unconverged = xp.where(
+        unconverged = jnp.where(
             info.get("stalled", False),
-            _code(RESULTS.stalled, xp),
-            _code(RESULTS.max_steps_reached, xp),
+            _code(RESULTS.stalled),
+            _code(RESULTS.max_steps_reached),
         )
-        code = xp.where(info["converged"], code, unconverged)
+        code = jnp.where(info["converged"], code, unconverged)
         if minimum and "is_minimum" in info:
-            code = xp.where(
+            code = jnp.where(
                 info["converged"] & ~info["is_minimum"],
-                _code(RESULTS.not_a_minimum, xp),
+                _code(RESULTS.not_a_minimum),
                 code,
             )
     if "input_ok" in info:
-        code = xp.where(info["input_ok"], code, _code(RESULTS.bad_input, xp))
-    return code.astype(xp.int32)
+        code = jnp.where(info["input_ok"], code, _code(RESULTS.bad_input))
+    return code.astype(jnp.int32)
 
 
 def _scalar_item(code):
