@@ -68,11 +68,12 @@ def piece_limits(traj, k, side):
     """(pose, twist, twist_rate) of piece k exactly at its left (side=0) or right end."""
     from se3jax.lie.phi import twist_and_rate
 
-    c = traj.coeffs[k]
+    c = np.asarray(traj.coeffs[k])  # (D, 6), any degree
     s = 0.0 if side == 0 else float(traj.knots[k + 1] - traj.knots[k])
-    xi = c[0] + s * c[1] + s**2 * c[2] + s**3 * c[3]
-    dxi = c[1] + 2 * s * c[2] + 3 * s**2 * c[3]
-    ddxi = 2 * c[2] + 6 * s * c[3]
+    j = np.arange(c.shape[0])[:, None]
+    xi = np.sum(c * s**j, 0)
+    dxi = np.sum((j * c * s ** np.maximum(j - 1, 0))[1:], 0)
+    ddxi = np.sum((j * (j - 1) * c * s ** np.maximum(j - 2, 0))[2:], 0)
     V, Vd = twist_and_rate(xi, dxi, ddxi)
     return np.asarray(traj.bases[k] @ sj.lie.exp(xi)), np.asarray(V), np.asarray(Vd)
 

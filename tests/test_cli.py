@@ -244,21 +244,26 @@ def test_metric_file_energy(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("coupled", [False, True])
-def test_min_accel_matches_library(tmp_path, coupled):
+@pytest.mark.parametrize(
+    ("coupled", "scheme"), [(False, None), (True, None), (False, "quintic")]
+)
+def test_min_accel_matches_library(tmp_path, coupled, scheme):
     sets = _sets()[:1]
     src = _write_json(tmp_path / "in.json", sets)
     out = tmp_path / "out.npz"
     args = ["interpolate", str(src), "-o", str(out), "--method", "min-accel"]
     args += ["--coupled"] if coupled else []
+    args += ["--scheme", scheme] if scheme else []
     assert main([*args, "--samples-per-segment", "4", "-q"]) == 0
     traj = sj.min_accel(
         _keyframes(sets[0]),
         sj.ParkBrockett(),
+        scheme=scheme or "hermite",
         samples_per_segment=4,
-        decouple=not coupled,
+        decouple=False if coupled or scheme else None,
     )
-    assert traj.method == ("min_accel-hermite" if coupled else "min_accel-split")
+    method = "min_accel-" + (scheme or ("hermite" if coupled else "split"))
+    assert traj.method == method
     with np.load(out) as z:
         t = z["set0/times"]
         np.testing.assert_allclose(z["set0/poses"], traj.pose(t), atol=1e-7)
@@ -415,6 +420,7 @@ def test_bad_metric_file(tmp_path, capsys):
         (["--metric", "klein"], "--metric klein needs --method min-accel"),
         (["--samples-per-segment", "4"], "--method min-accel only"),
         (["--coupled"], "--coupled applies to --method min-accel only"),
+        (["--scheme", "quintic"], "--scheme applies to --method min-accel only"),
         (["-o", "out.dat"], "must end in .npz, .csv, .tum, .txt or .kitti"),
     ],
 )

@@ -195,7 +195,7 @@ def test_jaxopt_lm_runs_in_float32_under_x64():
     "kwargs, match",
     [
         ({"solver": "adam"}, "solver must be one of"),
-        ({"scheme": "spectral"}, "scheme must be 'hermite' or 'fd'"),
+        ({"scheme": "spectral"}, "scheme must be one of"),
         ({"samples_per_segment": 0}, "samples_per_segment must be an integer"),
         ({"samples_per_segment": 2.5}, "samples_per_segment must be an integer"),
         ({"max_iters": 0}, "max_iters must be an integer"),

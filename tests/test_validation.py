@@ -211,7 +211,7 @@ def test_functions_check_deferred_keyframes(fn):
         ({"tol": float("nan")}, "tol must be a finite number"),
         ({"tol": -1e-3}, "tol must be a finite number"),
         ({"solver": "adam"}, "solver must be one of"),
-        ({"scheme": "spectral"}, "scheme must be 'hermite' or 'fd'"),
+        ({"scheme": "spectral"}, "scheme must be one of"),
         ({"checks": "warn"}, "checks must be 'raise' or 'status'"),
     ],
 )

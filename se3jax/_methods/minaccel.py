@@ -22,6 +22,7 @@ from se3jax._methods.dual import klein_run
 from se3jax._methods.expmap import local_chart_spline
 from se3jax._methods.fd import FDScheme
 from se3jax._methods.hermite import HermiteScheme
+from se3jax._methods.quintic import QuinticScheme
 from se3jax._model.keyframes import Keyframes
 from se3jax._model.metrics import Klein, LeftInvariant, Metric, ParkBrockett
 from se3jax._model.trajectory import Trajectory
@@ -45,7 +46,7 @@ __all__ = ["SOLVERS", "min_accel"]
 
 SOLVERS = ("gauss-newton", "newton", "lbfgs", "jaxopt-lm")
 MINIMISERS = ("gauss-newton", "lbfgs", "jaxopt-lm")
-_SCHEMES = {"hermite": HermiteScheme, "fd": FDScheme}
+_SCHEMES = {"hermite": HermiteScheme, "quintic": QuinticScheme, "fd": FDScheme}
 _BANDED = {"gauss-newton": GaussNewton, "newton": Newton}
 _DEFAULT_ITERS = {"gauss-newton": 50, "newton": 50, "lbfgs": 2000, "jaxopt-lm": 200}
 
@@ -466,7 +467,9 @@ def min_accel(
     if metric is None:
         metric = ParkBrockett()
     if scheme not in _SCHEMES:
-        raise ValueError(f"min_accel: scheme must be 'hermite' or 'fd', got {scheme!r}")
+        raise ValueError(
+            f"min_accel: scheme must be one of {tuple(_SCHEMES)}, got {scheme!r}"
+        )
     if not isinstance(metric, Metric):
         raise ValueError(
             f"min_accel: metric must be a se3jax metric (ParkBrockett, Klein, "

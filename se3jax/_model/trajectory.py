@@ -41,7 +41,8 @@ class Trajectory(eqx.Module):
     Attributes:
         knots: ``(K+1,)`` (K1 = K + 1) increasing piece boundaries (keyframe times or finer).
         bases: ``(K, 4, 4)`` base pose of each piece.
-        coeffs: ``(K, 4, 6)`` cubic coefficients ``c₀..c₃`` of each piece.
+        coeffs: ``(K, D, 6)`` polynomial coefficients ``c₀..c_{D−1}`` of each
+            piece (D = 4: cubic; 6: the quintic scheme's).
         info: a dict of diagnostics (arrays): ``result`` (the code of
             :attr:`result`) for every method, and the solver's statistics
             (``iterations``, ``converged``, ...) for iterative ones;
@@ -59,7 +60,7 @@ class Trajectory(eqx.Module):
 
     knots: Float[Array, " K1"]  # leading space: a shape, not a forward reference
     bases: Float[Array, "K 4 4"]
-    coeffs: Float[Array, "K 4 6"]
+    coeffs: Float[Array, "K D 6"]
     info: dict = eqx.field(default_factory=dict)
     method: str = eqx.field(static=True, default="")
     num_pieces: Int[Array, ""] | None = None
@@ -86,8 +87,8 @@ class Trajectory(eqx.Module):
     def _coords(self, t: ArrayLike):
         """ξ, ξ̇, ξ̈ at t, the piece index, and the world position's p, ṗ, p̈ (or None)."""
         k, s = self._locate(t)
-        xi, dxi, ddxi = _cubic(self.coeffs[k], s)
-        pos = None if self.positions is None else _cubic(self.positions[k], s)
+        xi, dxi, ddxi = _poly(self.coeffs[k], s)
+        pos = None if self.positions is None else _poly(self.positions[k], s)
         return k, xi, dxi, ddxi, pos
 
     def _curve(self) -> Trajectory:
@@ -194,12 +195,20 @@ _COMPARE_ALL_MAX = 1 << 16  # knots x times below which _locate compares all
 
 # One compiled program per evaluation (and shape) when called eagerly, instead
 # of a dispatch per operation.
-def _cubic(c, s):
-    # Value, first and second derivative of c₀ + c₁s + c₂s² + c₃s³ (c: (..., 4, d)).
+def _poly(c, s):
+    # Value, first and second derivative of Σ cⱼ sʲ (c: (..., d+1, k)), by Horner.
     s = s[..., None]
-    x = c[..., 0, :] + s * (c[..., 1, :] + s * (c[..., 2, :] + s * c[..., 3, :]))
-    dx = c[..., 1, :] + s * (2 * c[..., 2, :] + 3 * s * c[..., 3, :])
-    return x, dx, 2 * c[..., 2, :] + 6 * s * c[..., 3, :]
+    n = c.shape[-2]
+    x = c[..., n - 1, :]
+    dx = (n - 1) * c[..., n - 1, :]
+    ddx = (n - 1) * (n - 2) * c[..., n - 1, :]
+    for j in range(n - 2, -1, -1):
+        x = c[..., j, :] + s * x
+        if j >= 1:
+            dx = j * c[..., j, :] + s * dx
+        if j >= 2:
+            ddx = j * (j - 1) * c[..., j, :] + s * ddx
+    return x, dx, ddx
 
 
 def _body(R, x):

@@ -39,7 +39,11 @@ class InterpolationError(RuntimeError):
 
 @functools.cache
 def _solvers(
-    method: str, chart: str, m: int | None, decouple: bool | None = None
+    method: str,
+    chart: str,
+    m: int | None,
+    decouple: bool | None = None,
+    scheme: str = "hermite",
 ) -> tuple[Callable, Callable]:
     """``(one, batched)``: the per-set function and its jit(vmap), cached per config."""
     import jax
@@ -53,7 +57,12 @@ def _solvers(
             traj = sj.geodesic_path(kf)
         else:
             traj = sj.min_accel(
-                kf, metric, samples_per_segment=m, certify=False, decouple=decouple
+                kf,
+                metric,
+                scheme=scheme,
+                samples_per_segment=m,
+                certify=False,
+                decouple=decouple,
             )
         out = {
             "poses": traj.pose(t),
@@ -196,6 +205,7 @@ def solve_sets(
     chart: str = "global",
     samples_per_segment: int | None = None,
     decouple: bool | None = None,
+    scheme: str = "hermite",
     batch_size: int = DEFAULT_BATCH_SIZE,
     progress: Progress | None = None,
 ) -> list[SetResult]:
@@ -214,6 +224,7 @@ def solve_sets(
         chart: exp-map chart.
         samples_per_segment: min-accel steps per keyframe interval (None: default).
         decouple: min-accel's ``decouple`` (None: split wherever the metric allows).
+        scheme: min-accel's discretisation (``"hermite"``, ``"quintic"``, ``"fd"``).
         batch_size: most sets per vectorised call.
         progress: a progress display to advance, or None.
 
@@ -227,7 +238,7 @@ def solve_sets(
     import jax
     import jax.numpy as jnp
 
-    one, batched = _solvers(method, chart, samples_per_segment, decouple)
+    one, batched = _solvers(method, chart, samples_per_segment, decouple, scheme)
     groups: dict[tuple[int, bool, bool], list[int]] = {}
     for i, s in enumerate(sets):
         groups.setdefault(s.group, []).append(i)

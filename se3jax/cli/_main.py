@@ -51,6 +51,7 @@ from se3jax.cli._io_write import atomic_outputs, write_csv, write_npz
 METHODS = ("expmap", "geodesic", "min-accel")
 METRIC_NAMES = ("park-brockett", "klein")
 CHARTS = ("global", "local")
+SCHEMES = ("hermite", "quintic", "fd")  # min_accel's (se3jax._methods.minaccel)
 DEFAULT_NUM_TIMES = 101
 INPUT_FORMATS = ("json", "npz", *FORMATS)
 OUTPUT_FORMATS = ("npz", "csv", *FORMATS)
@@ -149,7 +150,15 @@ def _build_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
         "--samples-per-segment",
         type=int,
         metavar="M",
-        help="min-accel: Hermite steps per keyframe interval (default 4)",
+        help="min-accel: steps per keyframe interval (default 4 for hermite, "
+        "2 for quintic, 16 for fd)",
+    )
+    ip.add_argument(
+        "--scheme",
+        choices=SCHEMES,
+        help="min-accel's discretisation: hermite (cubic Lie-group Hermite "
+        "elements, C¹, fourth order; default), quintic (C², sixth order, "
+        "solved coupled) or fd (finite differences, second order)",
     )
     ip.add_argument(
         "--coupled",
@@ -395,6 +404,8 @@ def _check_usage(args: argparse.Namespace, ip: argparse.ArgumentParser) -> _Plan
             ip.error("--samples-per-segment applies to --method min-accel only")
         if args.samples_per_segment < 1:
             ip.error("--samples-per-segment must be at least 1")
+    if args.scheme is not None and args.method != "min-accel":
+        ip.error("--scheme applies to --method min-accel only")
     if args.coupled and args.method != "min-accel":
         ip.error("--coupled applies to --method min-accel only")
     if args.chart is not None and args.method != "expmap":
@@ -590,6 +601,7 @@ def _interpolate(args: argparse.Namespace, ip: argparse.ArgumentParser) -> int:
                 chart=_chart(args, plan),
                 samples_per_segment=args.samples_per_segment,
                 decouple=False if args.coupled else None,
+                scheme=args.scheme or "hermite",
                 batch_size=args.batch_size,
                 progress=progress,
             )

@@ -1,0 +1,308 @@
+"""Lie-group quintic Hermite elements (``scheme="quintic"``, sixth order, C²).
+
+Each node k carries a pose ``g_k``, a body twist ``V_k`` and a body twist rate
+``V̇_k``. On the step from node k to k+1 (length h) the curve is
+``g_k exp(ξ(s))``, ξ the quintic Hermite polynomial with
+
+- ``ξ(0) = 0``, ``ξ̇(0) = V_k``, ``ξ̈(0) = V̇_k`` (at ξ = 0, Φ = I and
+  ``DΦ(0)[u]u = −½ ad_u u = 0``, so the body twist rate there is ξ̈);
+- ``ξ(h) = Δ = log(g_k⁻¹g_{k+1})``, ``ξ̇(h) = m = Φ(Δ)⁻¹V_{k+1}`` and
+  ``ξ̈(h) = n = Φ(Δ)⁻¹(V̇_{k+1} − DΦ(Δ)[m]m)``, inverting
+  ``V = Φ(ξ)ξ̇``, ``V̇ = Φ(ξ)ξ̈ + DΦ(ξ)[ξ̇]ξ̇`` at the step's end.
+
+So pose, twist and twist rate are the node values at both ends of every
+step: the curve is C² by construction and *is* the trajectory. The energy of
+a step is 5-point Gauss–Legendre quadrature of ``⟨A, A⟩_W``
+(``QUAD_POINTS``). The residual at each point is that of the cubic scheme
+(:mod:`se3jax._methods.hermite`): ``√(w h) · blockdiag(R, R) · Uᵀ A``.
+
+Node variables (18 per node): ``(δ, dV, dV̇)`` with ``g ← g exp(δ)``,
+``V ← V + dV``, ``V̇ ← V̇ + dV̇`` to first order (the solvers' step also
+transports V and V̇, see :meth:`QuinticScheme.retract`).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from se3jax._methods.hermite import HermiteData, HermiteScheme, past_last
+from se3jax._methods.pointjac import point_jacobian
+from se3jax._model.metrics import Metric
+from se3jax._model.ragged import num_valid
+from se3jax._model.trajectory import Trajectory
+from se3jax.lie.phi import (
+    cross,
+    dexp_apply,
+    dexp_inv_apply,
+    rotate,
+    so3_exp_apply,
+    twist_and_rate,
+)
+from se3jax.lie.se3 import exp, inverse, log
+from se3jax.lie.so3 import skew
+
+__all__ = ["QuinticScheme", "end_data", "quintic_coeffs"]
+
+# Gauss–Legendre points per step. Five integrate degree 9 exactly; at about
+# 1 rad per step they move the solution by ~1% of the elements' own error
+# (four points: by about half of it), and 30 residuals per step
+# over-determine a node's 18 free variables. The point kernel is vmapped: a
+# point more costs run time, not compile time.
+QUAD_POINTS = 5
+
+
+def quintic_coeffs(p0, v0, a0, p1, v1, a1, h):
+    """Quintic ``Σ cⱼ sʲ`` on [0, h] with value, slope and second derivative at both ends.
+
+    Args:
+        p0, v0, a0, p1, v1, a1: ``(..., d)``.
+        h: ``(...)`` interval lengths.
+
+    Returns:
+        ``(..., 6, d)`` coefficients ``c₀..c₅``.
+    """
+    h = h[..., None]
+    # The remainders after the degree-2 Taylor part at 0, at s = h.
+    dp = (p1 - p0) / h - v0 - 0.5 * a0 * h  # c₃h² + c₄h³ + c₅h⁴
+    dv = v1 - v0 - a0 * h  # 3c₃h² + 4c₄h³ + 5c₅h⁴
+    da = (a1 - a0) * h  # 6c₃h² + 12c₄h³ + 20c₅h⁴
+    h2 = h * h
+    c3 = (10 * dp - 4 * dv + 0.5 * da) / h2
+    c4 = (-15 * dp + 7 * dv - da) / (h2 * h)
+    c5 = (6 * dp - 3 * dv + 0.5 * da) / (h2 * h2)
+    return jnp.stack([p0, v0, 0.5 * a0, c3, c4, c5], axis=-2)
+
+
+def end_data(delta, V1, A1):
+    """``(m, n)``: ξ̇ and ξ̈ at the end of a step with ``ξ(h) = Δ``, twist V₁, rate V̇₁.
+
+    ``m = Φ(Δ)⁻¹V₁``, ``n = Φ(Δ)⁻¹(V̇₁ − DΦ(Δ)[m]m)``; broadcasts over
+    leading axes.
+    """
+    m = dexp_inv_apply(delta, V1)
+    _, dphi_mm = jax.jvp(lambda t: dexp_apply(t, m), (delta,), (m,))
+    return m, dexp_inv_apply(delta, A1 - dphi_mm)
+
+
+def _moved(T, x):
+    # Ad_{T⁻¹} x: a body twist seen from the pose g T (T = exp(δ)).
+    R, p = T[..., :3, :3], T[..., :3, 3]
+    Rt = jnp.swapaxes(R, -1, -2)
+    w, v = x[..., :3], x[..., 3:]
+    return jnp.concatenate([rotate(Rt, w), rotate(Rt, v - cross(p, w))], -1)
+
+
+def _ad(a, x):
+    # ad_a x for twists a = (a_ω, a_v), x = (x_ω, x_v).
+    return jnp.concatenate(
+        [
+            cross(a[..., :3], x[..., :3]),
+            cross(a[..., :3], x[..., 3:]) + cross(a[..., 3:], x[..., :3]),
+        ],
+        -1,
+    )
+
+
+class QuinticScheme:
+    """Element functions of the quintic discretisation (static helper, no state)."""
+
+    nvar = 18  # per node: δ (6), dV (6), dV̇ (6)
+    width = 2  # an element couples nodes k and k+1
+    default_samples = 2
+
+    def __init__(self, quad_points: int = QUAD_POINTS):
+        x, w = np.polynomial.legendre.leggauss(quad_points)
+        self.x = 0.5 * (x + 1)  # on [0, 1]
+        self.w = 0.5 * w
+
+    # -- state ---------------------------------------------------------------
+    @staticmethod
+    def retract(state, x):
+        """The step: ``g exp(δ)``, and V, V̇ moved with the pose, then incremented.
+
+        ``V ← Ad_{exp(−δ)}V + Φ(δ)(dV + ad_δ V)`` (as the cubic scheme) and
+        ``V̇ ← Ad_{exp(−δ)}V̇ + dV̇ + ad_δ V̇``: to first order
+        :meth:`retract_local`, beyond it the node's twist and rate follow its
+        pose, so a long step keeps them consistent with it.
+        """
+        g, V, A = state
+        delta, dA = x[:, :6], x[:, 12:]
+        g1, V1 = HermiteScheme.retract((g, V), x[:, :12])
+        return g1, V1, _moved(exp(delta), A) + dA + _ad(delta, A)
+
+    @staticmethod
+    def retract_local(state, x):
+        """The chart of the element derivatives: ``g exp(δ)``, ``V + dV``, ``V̇ + dV̇``."""
+        g, V, A = state
+        return g @ exp(x[..., :6]), V + x[..., 6:12], A + x[..., 12:]
+
+    @staticmethod
+    def windows(state):
+        """Per-element local states: nodes (k, k+1) of g, V and V̇."""
+        return tuple(jnp.stack([s[:-1], s[1:]], 1) for s in state)
+
+    @staticmethod
+    def windows_vector(x):
+        """Per-element stacks ``(E, 36)`` of node vectors ``(N, 18)`` (nodes k, k+1)."""
+        return jnp.concatenate([x[:-1], x[1:]], -1)
+
+    # -- one element ---------------------------------------------------------
+    def _points(self, y, h):
+        """ξ, ξ̇, ξ̈ at the quadrature points, ``(q, d)`` each, for y = (Δ, V₀, V̇₀, m, n).
+
+        Linear in y; works for any trailing size d.
+        """
+        delta, V0, A0, m1, n1 = y
+        c = quintic_coeffs(jnp.zeros_like(delta), V0, A0, delta, m1, n1, h)
+        s = (h * jnp.asarray(self.x, h.dtype))[:, None]
+        xi = c[0] + s * (c[1] + s * (c[2] + s * (c[3] + s * (c[4] + s * c[5]))))
+        dxi = c[1] + s * (2 * c[2] + s * (3 * c[3] + s * (4 * c[4] + s * 5 * c[5])))
+        ddxi = 2 * c[2] + s * (6 * c[3] + s * (12 * c[4] + s * 20 * c[5]))
+        return xi, dxi, ddxi
+
+    def _basis(self, h):
+        """``(3, q, 5)``: d(order-k derivative at point q) / d(block j of y)."""
+        ones = jnp.ones((5, 1), h.dtype)
+        return jax.jacfwd(lambda c: jnp.stack(self._points(tuple(c), h))[..., 0])(ones)[
+            ..., 0
+        ]
+
+    @staticmethod
+    def _y(local):
+        g, V, A = local
+        delta = log(inverse(g[0]) @ g[1])
+        m1, n1 = end_data(delta, V[1], A[1])
+        return delta, V[0], A[0], m1, n1
+
+    def _accel(self, y, h, metric: Metric):
+        xi, dxi, ddxi = self._points(y, h)
+        return metric.covariant_accel(*twist_and_rate(xi, dxi, ddxi)), xi
+
+    def element_energy(self, local, d: HermiteData, metric: Metric) -> Float[Array, ""]:
+        A, _ = self._accel(self._y(local), d.h, metric)
+        e = jnp.sum(d.h * jnp.asarray(self.w, d.h.dtype) * metric.inner(A, A))
+        return e if d.on is None else d.on * e
+
+    def _weights(self, h):
+        return jnp.sqrt(h * jnp.asarray(self.w, h.dtype))
+
+    def element_residual(
+        self, local, d: HermiteData, metric: Metric, U
+    ) -> Float[Array, " m"]:
+        A, xi = self._accel(self._y(local), d.h, metric)
+        R0 = local[0][0, :3, :3]
+        r = jnp.einsum("ji,qj->qi", U, A)  # Uᵀ A
+        r = jnp.concatenate(
+            [
+                rotate(R0, so3_exp_apply(xi[:, :3], r[:, :3])),
+                rotate(R0, so3_exp_apply(xi[:, :3], r[:, 3:])),
+            ],
+            -1,
+        )
+        r = (self._weights(d.h)[:, None] * r).reshape(-1)
+        return r if d.on is None else d.on * r
+
+    def residual_jacobian(self, local, d: HermiteData, metric: Metric, U):
+        """Residual and its Jacobian in the node increments x, at x = 0.
+
+        By the chain rule through the element's structure, as the cubic
+        scheme's: x → y = (Δ, V₀, V̇₀, m, n) (``Δ' ≈ Δ + Φ(Δ)⁻¹δ₁ −
+        Φ(−Δ)⁻¹δ₀``, and ``(m, n)`` of ``(Δ', V₁, V̇₁)`` by forward mode along
+        12 directions, ``∂/∂V̇₁ = Φ(Δ)⁻¹``), y → (ξ, ξ̇, ξ̈) at each point (the
+        quintic Hermite basis, scalars), and the point residual's closed-form
+        Jacobian (:func:`se3jax._methods.pointjac.point_jacobian`).
+
+        Returns:
+            ``(J, r)``: ``(6q, 36)`` and ``(6q,)``, columns ordered
+            ``(δ_k, dV_k, dV̇_k, δ_{k+1}, dV_{k+1}, dV̇_{k+1})``; r equals
+            :meth:`element_residual`.
+        """
+        g, V, A = local
+        h = d.h
+        delta = log(inverse(g[0]) @ g[1])
+        eye = jnp.eye(6, dtype=h.dtype)
+        P1, P0 = jnp.swapaxes(
+            dexp_inv_apply(jnp.stack([delta, -delta])[:, None], eye[None]), -1, -2
+        )
+        # (m, n) and their derivatives in (Δ, V₁) (6 + 6 directions at once).
+        mn, dmn = jax.vmap(
+            lambda t: jax.jvp(
+                lambda dl, v: jnp.stack(end_data(dl, v, A[1])),
+                (delta, V[1]),
+                (t[:6], t[6:]),
+            ),
+            out_axes=(None, -1),
+        )(jnp.eye(12, dtype=h.dtype))
+        y = (delta, V[0], A[0], mn[0], mn[1])
+        R0 = g[0, :3, :3]
+        basis = self._basis(h)  # (3, q, 5)
+        r, z, Jp = jax.vmap(lambda a, b, c: point_jacobian(a, b, c, metric, U, R0))(
+            *self._points(y, h)
+        )  # (q, 6), (q, 2, 3), (q, 3, 6, 6)
+        bq = jnp.transpose(basis, (1, 0, 2))[:, :, None, :, None]  # (q, k, 1, j, 1)
+        Jy = jnp.sum(bq * Jp[:, :, :, None, :], 1).reshape(-1, 30)
+        Jd, Jv0, Ja0, Jm, Jn = (Jy[:, 6 * i : 6 * i + 6] for i in range(5))
+        # ∂r/∂Δ' and ∂r/∂V₁ through (m, n); ∂n/∂V̇₁ = Φ(Δ)⁻¹ = P1.
+        Jmn = jnp.concatenate([Jm, Jn], 1)
+        dmn = dmn.reshape(12, 12)  # rows (m, n), columns (Δ, V₁)
+        K = Jd + Jmn @ dmn[:, :6]
+        J = jnp.concatenate(
+            [-(K @ P0), Jv0, Ja0, K @ P1, Jmn @ dmn[:, 6:], Jn @ P1], 1
+        ).reshape(-1, 6, 36)
+        # ∂/∂w₀ of R₀(z + w₀ × z) is −R₀ ẑ, for each half of the residual.
+        rz = -jnp.sum(R0[:, :, None] * skew(z)[..., None, :, :], -2).reshape(-1, 6, 3)
+        J = J.at[:, :, :3].add(rz)
+        w = self._weights(h)[:, None, None]
+        J, r = (w * J).reshape(-1, 36), (w[..., 0] * r).reshape(-1)
+        if d.on is not None:
+            J, r = d.on * J, d.on * r
+        return J, r
+
+    # -- problem set-up --------------------------------------------------------
+    @staticmethod
+    def initial_state(kf, warm: Trajectory, node_times, key_idx):
+        g, V = HermiteScheme.initial_state(kf, warm, node_times, key_idx)
+        A = warm.twist_and_rate(node_times)[1]
+        past = past_last(kf, key_idx, node_times.shape[0])
+        if past is not None:
+            A = jnp.where(past[:, None], 0, A)
+        return g, V, A
+
+    @staticmethod
+    def anchor(state, kf, key_idx):
+        """``state`` with the fixed variables (keyframe poses, end twists) from kf."""
+        return (*HermiteScheme.anchor(state[:2], kf, key_idx), state[2])
+
+    @staticmethod
+    def free_mask(kf, num_nodes, key_idx):
+        """Free variables: as the cubic scheme's, and every node's twist rate but padding's."""
+        m = HermiteScheme.free_mask(kf, num_nodes, key_idx)
+        past = past_last(kf, key_idx, num_nodes)
+        rate = jnp.ones((num_nodes, 6), bool)
+        if past is not None:
+            rate = rate & ~past[:, None]
+        return jnp.concatenate([m, rate], 1)
+
+    element_lengths = staticmethod(HermiteScheme.element_lengths)
+    num_nodes = staticmethod(HermiteScheme.num_nodes)
+
+    @staticmethod
+    def has_mixed_terms(metric) -> bool:
+        """No closed-form mixed terms: the implicit derivative uses forward mode."""
+        del metric
+        return False
+
+    @staticmethod
+    def trajectory(state, node_times, info, kf) -> Trajectory:
+        g, V, A = state
+        delta = log(inverse(g[:-1]) @ g[1:])
+        m1, n1 = end_data(delta, V[1:], A[1:])
+        h = jnp.diff(node_times)
+        coeffs = quintic_coeffs(jnp.zeros_like(delta), V[:-1], A[:-1], delta, m1, n1, h)
+        pieces = None
+        if kf is not None and kf.valid is not None:
+            pieces = (num_valid(kf) - 1) * (h.shape[0] // (kf.n - 1))
+        return Trajectory(node_times, g[:-1], coeffs, info, "min_accel-quintic", pieces)
