@@ -1,4 +1,4 @@
-"""Gradients through min_accel (implicit differentiation): Park–Brockett, hermite and fd,
+"""Gradients through min_accel (implicit differentiation): Park–Brockett, hermite, quintic and fd,
 float32, forward mode through a certified solve.
 
 Every reverse-mode gradient is checked against central finite differences of
@@ -28,7 +28,7 @@ import se3jax as sj
 pytestmark = pytest.mark.slow
 
 
-@pytest.mark.parametrize("scheme", ["hermite", "fd"])
+@pytest.mark.parametrize("scheme", ["hermite", "quintic", "fd"])
 def test_min_accel_gradients_match_finite_differences(scheme):
     kf, _ = problem()
     metric = sj.ParkBrockett(1.3, 0.7)

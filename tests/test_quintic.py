@@ -213,3 +213,21 @@ def test_retract_is_the_chart_to_first_order():
 
     _, d1 = jax.jvp(diff, (0.0,), (1.0,))
     np.testing.assert_allclose(d1, 0, atol=1e-12)
+
+
+def test_klein_newton_on_the_paper_example():
+    """Coupled Newton with the exact Hessian: the planar rotation is the same cubic."""
+    from paper import TS, paper_exact
+
+    tr = sj.min_accel(
+        paper_keyframes(), sj.Klein(), scheme="quintic", samples_per_segment=4
+    )
+    assert bool(tr.info["converged"])
+    assert tr.result == sj.RESULTS.successful
+    # A Klein stationary curve is a saddle: 3 positive and 3 negative
+    # eigenvalues per free node pose and twist, and the twist rates' too.
+    n_pos, n_neg, n_zero = (int(x) for x in tr.info["inertia"])
+    assert n_zero == 0 and n_pos > 0 and n_neg > 0
+    T = np.asarray(tr.pose(jnp.asarray(TS)))
+    theta = np.unwrap(np.arctan2(T[:, 1, 0], T[:, 0, 0]))
+    assert np.max(np.abs(theta - paper_exact()[0])) <= 1e-4

@@ -150,6 +150,124 @@ def ymap_curvature(delta, V1, gy, P0, P1, C, inv_apply=dexp_inv_apply):
     return H.at[idx, 3 * d :].set(Cv.T)
 
 
+def hermite_basis(scheme, blocks: int, h):
+    """``(3, q, J)``: d(order-k derivative of ξ at point q) / d(block j of y), J = ``blocks``.
+
+    ``scheme._points(y, h)`` is linear in y (J blocks); its coefficients are
+    scalars, the same for every component.
+    """
+    ones = jnp.ones((blocks, 1), h.dtype)
+    return jax.jacfwd(lambda c: jnp.stack(scheme._points(tuple(c), h))[..., 0])(ones)[
+        ..., 0
+    ]
+
+
+def point_terms(metric: Metric, W, z, mixed: bool):
+    """``f(z) = ⟨A, A⟩_W`` at one point ``z = (ξ, ξ̇, ξ̈)`` (18,): A, ∇f, ∇²f and ∂A/∂z.
+
+    ``A = Φ(ξ)ξ̈ + c(ξ, ξ̇)`` is affine in ξ̈, so ``∇²f`` needs forward-over-
+    reverse derivatives only along the 12 directions (ξ, ξ̇) (in one trace);
+    its ξ̈ξ̈ block is ``2 ΦᵀWΦ``. ``∂A/∂z`` (6, 18) only with ``mixed``, else None.
+    """
+    dtype = z.dtype
+
+    def accel(z):
+        return metric.covariant_accel(*twist_and_rate(z[:6], z[6:12], z[12:]))
+
+    def f(z):
+        A = accel(z)
+        return A @ W @ A, A
+
+    def grad_f(z):
+        g, A = jax.grad(f, has_aux=True)(z)
+        return g, (g, A)
+
+    rows, (g, A) = jax.vmap(
+        lambda u: jax.jvp(grad_f, (z,), (u,), has_aux=True)[1:],
+        out_axes=(0, None),
+    )(jnp.eye(18, 12, dtype=dtype).T)
+    Phi = jnp.swapaxes(dexp_apply(z[:6], jnp.eye(6, dtype=dtype)), 0, 1)
+    cc = 2 * Phi.T @ W @ Phi
+    Hf = jnp.concatenate([rows, jnp.concatenate([rows[:, 12:].T, cc], 1)], 0)
+    JA = jax.jacfwd(accel)(z) if mixed else None
+    return A, g, Hf, JA
+
+
+def element_terms_y(scheme, y, h, metric: Metric, mixed: bool = False):
+    """Energy, gradient and Hessian of one Hermite-type element in its coordinates y.
+
+    The element's ξ, ξ̇, ξ̈ at the quadrature points are linear in
+    ``y`` (J blocks of 6: ``scheme._points``, ``scheme._basis``), so
+    ``∇_y e = Σ_q w_q b_qᵀ ∇f_q`` and ``∇²_y e = Σ_q w_q b_qᵀ ∇²f_q b_q``
+    (:func:`point_terms`), w_q = h w⁰_q.
+
+    Args:
+        scheme: the cubic or quintic scheme (``_points``, ``_basis``, ``w``).
+        y: ``(J, 6)``.
+        h: the step length.
+        metric: the metric W.
+        mixed: also the gradient's derivatives in h and in the metric's
+            parameters (``ParkBrockett`` or ``Klein``: their acceleration
+            does not depend on W).
+
+    Returns:
+        ``(e, gy, Hy, mixed_y)``: ``()``, ``(6J,)``, ``(6J, 6J)``, and with
+        ``mixed`` ``(∂gy/∂h, ∂gy/∂θ)`` ``(6J,)``, ``(6J, P)`` (θ the metric's
+        parameters in leaf order), else None.
+
+    Raises:
+        ValueError: ``mixed`` for a metric other than ParkBrockett or Klein.
+    """
+    nb = y.shape[0]
+    W = metric.matrix().astype(h.dtype)
+    W = 0.5 * (W + W.T)  # the energy sees only W's symmetric part
+    xi, dxi, ddxi = scheme._points(tuple(y), h)
+    A, gq, Hq, JA = jax.vmap(
+        lambda a, b, c: point_terms(metric, W, jnp.concatenate([a, b, c]), mixed)
+    )(xi, dxi, ddxi)  # (q, 6), (q, 18), (q, 18, 18), (q, 6, 18)
+    wq = h * jnp.asarray(scheme.w, h.dtype)
+    e = jnp.sum(wq * metric.inner(A, A))
+    bq = jnp.transpose(scheme._basis(h), (1, 0, 2))  # (q, k, j)
+
+    def to_y(w, b, v):  # Σ_q w_q b_qᵀ v_q: a point gradient (q, 18) → y (6J,)
+        return jnp.einsum("q,qkj,qki->ji", w, b, v.reshape(-1, 3, 6)).reshape(-1)
+
+    gy = to_y(wq, bq, gq)
+    Hy = jnp.einsum(
+        "q,qkj,qlm,qkalb->jamb", wq, bq, bq, Hq.reshape(-1, 3, 6, 3, 6)
+    ).reshape(6 * nb, 6 * nb)
+    if not mixed:
+        return e, gy, Hy, None
+    # ∂g/∂h: the weights (w_q = h w⁰_q), the basis and through it the
+    # points z_q = b_q(h) y move with h; y does not.
+    dbq = jnp.transpose(jax.jvp(scheme._basis, (h,), (jnp.ones_like(h),))[1], (1, 0, 2))
+    dz = jnp.einsum("qkj,ji->qki", dbq, y).reshape(-1, 18)
+    dgy_h = (
+        to_y(jnp.asarray(scheme.w, h.dtype), bq, gq)
+        + to_y(wq, dbq, gq)
+        + to_y(wq, bq, jnp.einsum("qab,qb->qa", Hq, dz))
+    )
+    # ∂g/∂θ: g_q = 2 J_Aᵀ W A with A independent of W (Park–Brockett, Klein).
+    if isinstance(metric, ParkBrockett):
+        dgq = [
+            2 * jnp.einsum("qai,qa->qi", JA[:, :3], A[:, :3]),  # ∂/∂α
+            2 * jnp.einsum("qai,qa->qi", JA[:, 3:], A[:, 3:]),  # ∂/∂β
+        ]
+    elif isinstance(metric, Klein):
+        dgq = []
+    else:
+        raise ValueError(
+            "energy_hessian(mixed=True): the metric derivative is in closed form "
+            f"for ParkBrockett and Klein only, got {type(metric).__name__}"
+        )
+    Gw_y = (
+        jnp.stack([to_y(wq, bq, v) for v in dgq], -1)
+        if dgq
+        else jnp.zeros((6 * nb, 0), h.dtype)
+    )
+    return e, gy, Hy, (dgy_h, Gw_y)
+
+
 class HermiteScheme:
     """Element functions of the Hermite discretisation (static helper, no state)."""
 
@@ -198,11 +316,12 @@ class HermiteScheme:
         return jnp.stack([g[:-1], g[1:]], 1), jnp.stack([V[:-1], V[1:]], 1)
 
     # -- one element ---------------------------------------------------------
-    def _polys(self, delta, V0, m1, h):
+    def _points(self, y, h):
         """ξ, ξ̇, ξ̈ of the element's cubic at the quadrature points, ``(q, k)`` each.
 
-        Linear in ``(delta, V0, m1)``; works for any trailing size k.
+        Linear in ``y = (Δ, V₀, m₁)``; works for any trailing size k.
         """
+        delta, V0, m1 = y
         c = hermite_coeffs(jnp.zeros_like(delta), delta, V0, m1, h)
         s = (h * jnp.asarray(self.x, h.dtype))[:, None]
         xi = c[0] + s * (c[1] + s * (c[2] + s * c[3]))
@@ -212,17 +331,14 @@ class HermiteScheme:
 
     def _basis(self, h):
         """``(3, q, 3)``: d(order-k derivative at point q) / d(block j of (Δ, V₀, m₁))."""
-        one = jnp.ones((1,), h.dtype)
-        return jax.jacfwd(
-            lambda c: jnp.stack(self._polys(c[0:1], c[1:2], c[2:3], h))[..., 0]
-        )(jnp.concatenate([one, one, one]))
+        return hermite_basis(self, 3, h)
 
     def _accel(self, delta, V0, V1, h, metric: Metric):
         """Covariant acceleration and exp-map coordinates at the quadrature points.
 
         ``delta = log(g_k⁻¹g_{k+1})``; all Φ actions matrix-free (``se3jax.lie.phi``).
         """
-        xi, dxi, ddxi = self._polys(delta, V0, dexp_inv_apply(delta, V1), h)
+        xi, dxi, ddxi = self._points((delta, V0, dexp_inv_apply(delta, V1)), h)
         Vq, Vdq = twist_and_rate(xi, dxi, ddxi)
         return metric.covariant_accel(Vq, Vdq), xi
 
@@ -281,7 +397,7 @@ class HermiteScheme:
         h = d.h
         delta, m1, P0, P1, C = _element_map(g, V)
         R0 = g[0, :3, :3]
-        xi, dxi, ddxi = self._polys(delta, V[0], m1, h)
+        xi, dxi, ddxi = self._points((delta, V[0], m1), h)
         basis = self._basis(h)
         r, z, Jp = jax.vmap(lambda a, b, c: point_jacobian(a, b, c, metric, U, R0))(
             xi, dxi, ddxi
@@ -333,9 +449,6 @@ class HermiteScheme:
         """
         g, V = local
         h = d.h
-        W = metric.matrix().astype(h.dtype)
-        W = 0.5 * (W + W.T)  # the energy sees only W's symmetric part
-
         delta, m1, P0, P1, C = _element_map(g, V)
         eye = jnp.eye(6, dtype=h.dtype)
         # x → y, columns (δ₀, dV₀, δ₁, dV₁) (_element_map).
@@ -343,93 +456,15 @@ class HermiteScheme:
         M = jnp.block(
             [[-P0, z6, P1, z6], [z6, eye, z6, z6], [-C @ P0, z6, C @ P1, P1]]
         )  # (18, 24)
-        y = jnp.concatenate([delta, V[0], m1])
-
-        xi, dxi, ddxi = self._polys(y[:6], y[6:12], y[12:], h)
-        basis = self._basis(h)  # (k, q, j)
-
-        def accel(a, b, c):
-            return metric.covariant_accel(*twist_and_rate(a, b, c))
-
-        def point(a, b, c):
-            z = jnp.concatenate([a, b, c])
-
-            def f(z):
-                A = accel(z[:6], z[6:12], z[12:])
-                return A @ W @ A, A
-
-            def grad_f(z):
-                g, A = jax.grad(f, has_aux=True)(z)
-                return g, (g, A)
-
-            # Rows (ξ, ξ̇) of ∇²f by forward over reverse, in one trace; the ξ̈ξ̈
-            # block is 2 Φᵀ W Φ (A is affine in ξ̈ with coefficient Φ(ξ)).
-            rows, (g, A) = jax.vmap(
-                lambda u: jax.jvp(grad_f, (z,), (u,), has_aux=True)[1:],
-                out_axes=(0, None),
-            )(jnp.eye(18, 12, dtype=h.dtype).T)
-            Phi = jnp.swapaxes(dexp_apply(a, jnp.eye(6, dtype=h.dtype)), 0, 1)
-            cc = 2 * Phi.T @ W @ Phi
-            Hf = jnp.concatenate([rows, jnp.concatenate([rows[:, 12:].T, cc], 1)], 0)
-            JA = (
-                None
-                if not mixed
-                else jax.jacfwd(lambda z: accel(z[:6], z[6:12], z[12:]))(z)
-            )
-            return A, g, Hf, JA
-
-        # (q, 6), (q, 18), (q, 18, 18), (q, 6, 18)
-        A, gq, Hq, JA = jax.vmap(point)(xi, dxi, ddxi)
-        wq = h * jnp.asarray(self.w, h.dtype)
-        e = jnp.sum(wq * metric.inner(A, A))
-        bq = jnp.transpose(basis, (1, 0, 2))  # (q, k, j)
-
-        def to_y(w, b, v):  # Σ_q w_q b_qᵀ v_q: a point gradient (q, 18) → y (18,)
-            return jnp.einsum("q,qkj,qki->ji", w, b, v.reshape(-1, 3, 6)).reshape(18)
-
-        gy = to_y(wq, bq, gq)
-        Hy = jnp.einsum(
-            "q,qkj,qlm,qkalb->jamb",
-            wq,
-            bq,
-            bq,
-            Hq.reshape(-1, 3, 6, 3, 6),
-        ).reshape(18, 18)
+        e, gy, Hy, mixed_y = element_terms_y(
+            self, jnp.stack([delta, V[0], m1]), h, metric, mixed
+        )
         Hx = M.T @ Hy @ M + ymap_curvature(delta, V[1], gy, P0, P1, C)
-        gx = M.T @ gy
         on = 1 if d.on is None else d.on
         if not mixed:
-            return on * e, on * gx, on * Hx
-        # ∂g/∂h: the weights (w_q = h w⁰_q), the basis and through it the
-        # points z_q = b_q(h) y move with h; y = (Δ, V₀, m₁) does not.
-        dbq = jnp.transpose(
-            jax.jvp(self._basis, (h,), (jnp.ones_like(h),))[1], (1, 0, 2)
-        )
-        dz = jnp.einsum("qkj,ji->qki", dbq, y.reshape(3, 6)).reshape(-1, 18)
-        dgy_h = (
-            to_y(jnp.asarray(self.w, h.dtype), bq, gq)
-            + to_y(wq, dbq, gq)
-            + to_y(wq, bq, jnp.einsum("qab,qb->qa", Hq, dz))
-        )
-        # ∂g/∂θ: g_q = 2 J_Aᵀ W A with A independent of W (Park–Brockett, Klein).
-        if isinstance(metric, ParkBrockett):
-            dgq = [
-                2 * jnp.einsum("qai,qa->qi", JA[:, :3], A[:, :3]),  # ∂/∂α
-                2 * jnp.einsum("qai,qa->qi", JA[:, 3:], A[:, 3:]),  # ∂/∂β
-            ]
-        elif isinstance(metric, Klein):
-            dgq = []
-        else:
-            raise ValueError(
-                "energy_hessian(mixed=True): the metric derivative is in closed form "
-                f"for ParkBrockett and Klein only, got {type(metric).__name__}"
-            )
-        Gw = (
-            jnp.stack([M.T @ to_y(wq, bq, v) for v in dgq], -1)
-            if dgq
-            else (jnp.zeros((24, 0), h.dtype))
-        )
-        return on * e, on * gx, on * Hx, on * (M.T @ dgy_h), on * Gw
+            return on * e, on * (M.T @ gy), on * Hx
+        dgy_h, Gw_y = mixed_y
+        return on * e, on * (M.T @ gy), on * Hx, on * (M.T @ dgy_h), on * (M.T @ Gw_y)
 
     # -- problem set-up --------------------------------------------------------
     @staticmethod

@@ -363,10 +363,13 @@ def min_accel(
         kf: one keyframe set (``jax.vmap`` for batches).
         metric: ``ParkBrockett(α, β)`` (default), ``Klein()``,
             ``LeftInvariant(W)`` or ``LeftInvariant.product(J, β)``.
-        scheme: ``"hermite"`` (Lie-group cubic Hermite elements, fourth order,
-            default) or ``"fd"`` (finite differences, second order).
+        scheme: ``"hermite"`` (Lie-group cubic Hermite elements, C¹, fourth
+            order, default), ``"quintic"`` (Lie-group quintic Hermite
+            elements with a twist rate per node, C², sixth order; solved as
+            one coupled SE(3) problem for every metric, Klein by Newton) or
+            ``"fd"`` (finite differences, second order).
         samples_per_segment: steps per keyframe interval (static; default 4 for
-            hermite, 16 for fd).
+            hermite, 2 for quintic, 16 for fd).
         solver: ``"gauss-newton"`` (default), ``"newton"`` (exact banded
             Hessian; default for an indefinite metric, and for the decoupled
             Klein form the rotation's solver, whose Hessian at the solution

@@ -28,7 +28,13 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from se3jax._methods.hermite import HermiteData, HermiteScheme, past_last
+from se3jax._methods.hermite import (
+    HermiteData,
+    HermiteScheme,
+    element_terms_y,
+    hermite_basis,
+    past_last,
+)
 from se3jax._methods.pointjac import point_jacobian
 from se3jax._model.metrics import Metric
 from se3jax._model.ragged import num_valid
@@ -165,10 +171,7 @@ class QuinticScheme:
 
     def _basis(self, h):
         """``(3, q, 5)``: d(order-k derivative at point q) / d(block j of y)."""
-        ones = jnp.ones((5, 1), h.dtype)
-        return jax.jacfwd(lambda c: jnp.stack(self._points(tuple(c), h))[..., 0])(ones)[
-            ..., 0
-        ]
+        return hermite_basis(self, 5, h)
 
     @staticmethod
     def _y(local):
@@ -261,6 +264,101 @@ class QuinticScheme:
             J, r = d.on * J, d.on * r
         return J, r
 
+    def energy_hessian(
+        self, local, d: HermiteData, metric: Metric, mixed: bool = False
+    ):
+        """Energy, gradient and exact Hessian in the node increments x, at x = 0.
+
+        Equal to ``jax.hessian`` of :meth:`element_energy` after
+        ``retract_local`` (tested), by the chain rule through the element's
+        structure, as the cubic scheme's: x → y = (Δ, V₀, V̇₀, m, n), the
+        quintic basis to (ξ, ξ̇, ξ̈) at each point, and the point density
+        (:func:`se3jax._methods.hermite.element_terms_y`). The map x → y is
+        curved through ``Δ' = log(exp(−δ₀) exp(Δ) exp(δ₁))`` (in closed form,
+        contracted with ``q = ∂(g_y · y)/∂Δ'``; no matrix log is
+        differentiated) and through ``(m, n) = Ψ(Δ', V₁, V̇₁)``
+        (:func:`end_data`; the Hessian of ``g_{mn} · Ψ`` in its 18 variables by
+        forward mode).
+
+        Args:
+            local: ``((2, 4, 4), (2, 6), (2, 6))`` poses, twists and twist
+                rates of nodes k, k+1.
+            d: the element's data (step length, ragged flag).
+            metric: the metric W.
+            mixed: also return the gradient's derivatives in the step length
+                and in the metric's parameters (static; ``ParkBrockett`` or
+                ``Klein`` only).
+
+        Returns:
+            ``(e, g, H)``: ``()``, ``(36,)``, ``(36, 36)``, variables ordered
+            ``(δ_k, dV_k, dV̇_k, δ_{k+1}, dV_{k+1}, dV̇_{k+1})``; with ``mixed``
+            also ``(∂g/∂h, ∂g/∂θ)``, ``(36,)`` and ``(36, P)``.
+        """
+        g, V, A = local
+        h = d.h
+        dt = h.dtype
+        delta = log(inverse(g[0]) @ g[1])
+        eye = jnp.eye(6, dtype=dt)
+        P1, P0 = jnp.swapaxes(
+            dexp_inv_apply(jnp.stack([delta, -delta])[:, None], eye[None]), -1, -2
+        )
+        u = jnp.concatenate([delta, V[1], A[1]])  # Ψ's arguments
+
+        def psi(u):
+            return jnp.concatenate(end_data(u[:6], u[6:12], u[12:]))
+
+        mn, dpsi = jax.vmap(lambda t: jax.jvp(psi, (u,), (t,)), out_axes=(None, -1))(
+            jnp.eye(18, 12, dtype=dt).T
+        )  # (12,), (12, 12): columns (Δ, V₁)
+        # Columns V̇₁: ∂m/∂V̇₁ = 0, ∂n/∂V̇₁ = Φ(Δ)⁻¹ (rows m, then n).
+        dpsi = jnp.concatenate([dpsi, jnp.concatenate([jnp.zeros((6, 6), dt), P1])], 1)
+        y = jnp.stack([delta, V[0], A[0], mn[:6], mn[6:]])
+        e, gy, Hy, mixed_y = element_terms_y(self, y, h, metric, mixed)
+        # x → (Δ', V₁', V̇₁') and x → y, to first order.
+        z6 = jnp.zeros((6, 6), dt)
+        Ju = jnp.block(
+            [
+                [-P0, z6, z6, P1, z6, z6],
+                [z6, z6, z6, z6, eye, z6],
+                [z6, z6, z6, z6, z6, eye],
+            ]
+        )  # (18, 36)
+        M = jnp.concatenate(
+            [
+                Ju[:6],
+                jnp.block([[z6, eye, z6, z6, z6, z6], [z6, z6, eye, z6, z6, z6]]),
+                dpsi @ Ju,
+            ],
+            0,
+        )  # (30, 36)
+        g_mn = gy[18:]
+        q = gy[:6] + dpsi[:, :6].T @ g_mn  # ∂(g_y · y)/∂Δ'
+        # (Forward over forward: a smaller program than jax.hessian's reverse pass.)
+        H_psi = jax.jacfwd(jax.jacfwd(lambda u: g_mn @ psi(u)))(u)
+        # q · ∇²Δ' in (δ₀, δ₁): rows of the action Φ(±Δ)⁻¹, differentiated.
+        Kp, Km = jax.vmap(
+            lambda t: jax.jacfwd(lambda s: dexp_inv_apply(s, eye) @ q)(t)
+        )(jnp.stack([delta, -delta]))
+        B1, B0, Mx = (Kp @ P1).T, -(Km @ P0).T, Km @ P1
+        Hd = jnp.block([[0.5 * (B0 + B0.T), Mx], [Mx.T, 0.5 * (B1 + B1.T)]])
+        idx = np.r_[0:6, 18:24]
+        Hx = M.T @ Hy @ M + Ju.T @ H_psi @ Ju
+        Hx = Hx.at[np.ix_(idx, idx)].add(Hd)
+        on = 1 if d.on is None else d.on
+        if not mixed:
+            return on * e, on * (M.T @ gy), on * Hx
+        dgy_h, Gw_y = mixed_y
+        return on * e, on * (M.T @ gy), on * Hx, on * (M.T @ dgy_h), on * (M.T @ Gw_y)
+
+    @staticmethod
+    def fixed_tangent(state, kf, dkf, key_idx):
+        """The fixed variables' tangent along ``dkf`` in node increments ``(N, 18)``.
+
+        As the cubic scheme's (keyframe poses, end twists); no twist rate is fixed.
+        """
+        z = HermiteScheme.fixed_tangent(state[:2], kf, dkf, key_idx)
+        return jnp.concatenate([z, jnp.zeros((z.shape[0], 6), z.dtype)], 1)
+
     # -- problem set-up --------------------------------------------------------
     @staticmethod
     def initial_state(kf, warm: Trajectory, node_times, key_idx):
@@ -289,11 +387,7 @@ class QuinticScheme:
     element_lengths = staticmethod(HermiteScheme.element_lengths)
     num_nodes = staticmethod(HermiteScheme.num_nodes)
 
-    @staticmethod
-    def has_mixed_terms(metric) -> bool:
-        """No closed-form mixed terms: the implicit derivative uses forward mode."""
-        del metric
-        return False
+    has_mixed_terms = staticmethod(HermiteScheme.has_mixed_terms)
 
     @staticmethod
     def trajectory(state, node_times, info, kf) -> Trajectory:
