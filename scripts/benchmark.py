@@ -291,6 +291,7 @@ def case_accuracy(quick, repeats, png):
     for name, scheme, decouple, ms in (
         ("split", "hermite", True, (2, 4) if quick else (2, 4, 8, 16, 32, 64)),
         ("hermite", "hermite", False, (4,) if quick else (4, 8, 16, 32)),
+        ("quintic", "quintic", False, (2,) if quick else (1, 2, 4, 8, 16)),
         ("fd", "fd", False, (8,) if quick else (8, 16, 32, 64)),
     ):
         for m in ms:
@@ -322,6 +323,7 @@ def case_accuracy(quick, repeats, png):
         for prefix, mk in (
             ("se3jax split", "D-"),
             ("se3jax hermite", "o-"),
+            ("se3jax quintic", "v-"),
             ("se3jax fd", "s-"),
             ("solve_bvp", "^-"),
         ):
@@ -592,8 +594,8 @@ def main(argv=None):
             "The same 64 random spatial problems (n = 4, end twists), Park–Brockett. "
             "se3jax: one `jit(vmap(min_accel))` call over the 64, Gauss–Newton, time "
             "per problem = batch time / 64; split: the default (exact clamped-spline "
-            "position, SO(3) Hermite rotation), hermite and fd: the coupled SE(3) "
-            "problem (`decouple=False`). solve_bvp: the paper's approach, a "
+            "position, SO(3) Hermite rotation), hermite, quintic and fd: the coupled SE(3) "
+            "problem (`decouple=False`; quintic is always coupled). solve_bvp: the paper's approach, a "
             "collocation BVP on the rotational Euler–Lagrange equation for all segments "
             "at once (with the exact translational optimum, a cubic spline, added for "
             "free), one problem at a time, median over 16 problems (a failed solve, mesh "
@@ -609,14 +611,21 @@ def main(argv=None):
         lines.append("")
         for target in (1e-3, 1e-4, 1e-5, 1e-6):
             a = min(
-                time_to(pts, "se3jax split", target),
-                time_to(pts, "se3jax hermite", target),
-                time_to(pts, "se3jax fd", target),
+                time_to(pts, f"se3jax {name}", target)
+                for name in ("split", "hermite", "quintic", "fd")
             )
             b = time_to(pts, "solve_bvp", target)
             lines.append(
                 f"- to reach {target:g}: se3jax {1e3 * a:.3f} ms, solve_bvp "
                 f"{1e3 * b:.3f} ms per problem: {b / a:.2g}× the throughput."
+            )
+        for target in (1e-4, 1e-6):
+            q, c = (
+                time_to(pts, f"se3jax {n_}", target) for n_ in ("quintic", "hermite")
+            )
+            lines.append(
+                f"- coupled, to reach {target:g}: quintic {1e3 * q:.3f} ms, hermite "
+                f"{1e3 * c:.3f} ms per problem."
             )
         write("Accuracy against time: se3jax and solve_bvp", lines)
     if 4 in cases:
