@@ -291,6 +291,7 @@ def case_accuracy(quick, repeats, png):
     for name, scheme, decouple, ms in (
         ("split", "hermite", True, (2, 4) if quick else (2, 4, 8, 16, 32, 64)),
         ("hermite", "hermite", False, (4,) if quick else (4, 8, 16, 32)),
+        ("split-quintic", "quintic", True, (1,) if quick else (1, 2, 4, 8)),
         ("quintic", "quintic", False, (2,) if quick else (1, 2, 4, 8, 16)),
         ("fd", "fd", False, (8,) if quick else (8, 16, 32, 64)),
     ):
@@ -321,7 +322,8 @@ def case_accuracy(quick, repeats, png):
 
         fig, ax = plt.subplots(figsize=(6, 4))
         for prefix, mk in (
-            ("se3jax split", "D-"),
+            ("se3jax split m", "D-"),
+            ("se3jax split-quintic", "P-"),
             ("se3jax hermite", "o-"),
             ("se3jax quintic", "v-"),
             ("se3jax fd", "s-"),
@@ -594,8 +596,9 @@ def main(argv=None):
             "The same 64 random spatial problems (n = 4, end twists), Park–Brockett. "
             "se3jax: one `jit(vmap(min_accel))` call over the 64, Gauss–Newton, time "
             "per problem = batch time / 64; split: the default (exact clamped-spline "
-            "position, SO(3) Hermite rotation), hermite, quintic and fd: the coupled SE(3) "
-            "problem (`decouple=False`; quintic is always coupled). solve_bvp: the paper's approach, a "
+            "position, SO(3) Hermite rotation), split-quintic: the same with SO(3) quintic "
+            "elements, hermite, quintic and fd: the coupled SE(3) problem "
+            "(`decouple=False`). solve_bvp: the paper's approach, a "
             "collocation BVP on the rotational Euler–Lagrange equation for all segments "
             "at once (with the exact translational optimum, a cubic spline, added for "
             "free), one problem at a time, median over 16 problems (a failed solve, mesh "
@@ -612,7 +615,7 @@ def main(argv=None):
         for target in (1e-3, 1e-4, 1e-5, 1e-6):
             a = min(
                 time_to(pts, f"se3jax {name}", target)
-                for name in ("split", "hermite", "quintic", "fd")
+                for name in ("split m", "split-quintic", "hermite", "quintic", "fd")
             )
             b = time_to(pts, "solve_bvp", target)
             lines.append(

@@ -260,9 +260,9 @@ def test_min_accel_matches_library(tmp_path, coupled, scheme):
         sj.ParkBrockett(),
         scheme=scheme or "hermite",
         samples_per_segment=4,
-        decouple=False if coupled or scheme else None,
+        decouple=False if coupled else None,
     )
-    method = "min_accel-" + (scheme or ("hermite" if coupled else "split"))
+    method = "min_accel-" + ((scheme or "hermite") if coupled else "split")
     assert traj.method == method
     with np.load(out) as z:
         t = z["set0/times"]

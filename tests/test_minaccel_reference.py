@@ -26,10 +26,13 @@ pytestmark = pytest.mark.slow
 SEED = 11  # relative rotations 1.05, 1.10, 0.88 rad; intervals 0.60, 0.40, 0.77
 HERMITE_M = (2, 4, 8, 16)
 FD_M = (8, 16, 32)
+QUINTIC_M = (1, 2, 4)
 # (name, scheme, decouple, m): the default split solve (exact position, SO(3)
-# Hermite rotation), the coupled SE(3) Hermite and finite-difference solves.
+# Hermite rotation), the split solve with SO(3) quintic elements, the coupled
+# SE(3) Hermite and finite-difference solves.
 FAMILIES = (
     ("split", "hermite", None, HERMITE_M),
+    ("split-quintic", "quintic", None, QUINTIC_M),
     ("hermite", "hermite", False, HERMITE_M),
     ("fd", "fd", False, FD_M),
 )
@@ -197,6 +200,18 @@ def test_split_fourth_order_and_exact_position(solves, errors, ref, times):
     assert errors["split", 16] < 2e-5, msg
 
 
+def test_split_quintic_sixth_order_and_exact_position(solves, errors, ref, times):
+    orders = _orders(errors, "split-quintic", QUINTIC_M)
+    msg = f"split-quintic errors {[errors['split-quintic', m] for m in QUINTIC_M]}, orders {orders}"
+    assert orders[-1] >= 5.5, msg  # 2 → 4 (1 → 2 is pre-asymptotic, ≈ 4.6)
+    # Two quintic steps per interval beat four cubic ones (half the nodes).
+    assert errors["split-quintic", 2] < errors["split", 4], msg
+    assert errors["split-quintic", 4] < 2e-7, msg
+    for m in QUINTIC_M:
+        p = np.asarray(solves["split-quintic", m].pose(times))[:, :3, 3]
+        np.testing.assert_allclose(p, ref.translation(times), atol=1e-10)
+
+
 def test_hermite_error_is_the_interpolation_error_of_its_space(kf, ref, errors, times):
     """The Hermite curve through the reference's own node poses and twists is
     about as far from the reference as the solution: the solve is as accurate
@@ -238,13 +253,16 @@ def test_schemes_agree(solves, errors, times):
 
 
 def test_reference_energy_is_the_minimum(solves, ref):
-    # Every hermite trajectory is admissible (C¹, through the keyframes, end twists
-    # imposed), so its continuous energy is ≥ the optimum; the gap closes with m.
+    # Every hermite (C¹) or quintic (C²) trajectory is admissible (through the
+    # keyframes, end twists imposed), so its continuous energy is ≥ the
+    # optimum; the gap closes with m.
     e_ref = ref.energy()
-    for name in ("hermite", "split"):
-        gaps = [
-            float(solves[name, m].energy(sj.ParkBrockett())) - e_ref for m in HERMITE_M
-        ]
+    for name, ms in (
+        ("hermite", HERMITE_M),
+        ("split", HERMITE_M),
+        ("split-quintic", QUINTIC_M),
+    ):
+        gaps = [float(solves[name, m].energy(sj.ParkBrockett())) - e_ref for m in ms]
         orders = [np.log2(a / b) for a, b in itertools.pairwise(gaps)]
         print(f"energy gaps E_{name} - E_ref: {gaps}, orders {np.round(orders, 2)}")
         assert min(gaps) > 0.0, (name, e_ref, gaps)

@@ -215,19 +215,91 @@ def test_retract_is_the_chart_to_first_order():
     np.testing.assert_allclose(d1, 0, atol=1e-12)
 
 
-def test_klein_newton_on_the_paper_example():
-    """Coupled Newton with the exact Hessian: the planar rotation is the same cubic."""
+def test_klein_newton_with_the_exact_hessian():
+    """Coupled Newton on the Klein form (one program for both problems)."""
     from paper import TS, paper_exact
 
-    tr = sj.min_accel(
-        paper_keyframes(), sj.Klein(), scheme="quintic", samples_per_segment=4
-    )
-    assert bool(tr.info["converged"])
-    assert tr.result == sj.RESULTS.successful
-    # A Klein stationary curve is a saddle: 3 positive and 3 negative
-    # eigenvalues per free node pose and twist, and the twist rates' too.
-    n_pos, n_neg, n_zero = (int(x) for x in tr.info["inertia"])
-    assert n_zero == 0 and n_pos > 0 and n_neg > 0
-    T = np.asarray(tr.pose(jnp.asarray(TS)))
+    def solve(kf):
+        return sj.min_accel(kf, sj.Klein(), scheme="quintic", samples_per_segment=4)
+
+    # The planar rotation is the same cubic under every metric (paper §5).
+    T = np.asarray(solve(paper_keyframes()).pose(jnp.asarray(TS)))
     theta = np.unwrap(np.arctan2(T[:, 1, 0], T[:, 0, 0]))
     assert np.max(np.abs(theta - paper_exact()[0])) <= 1e-4
+    # Spatial: quadratic convergence (an inexact Hessian would converge
+    # linearly), a saddle, and the decoupled cubic solve's curve.
+    kf = coupled_keyframes()
+    tr = solve(kf)
+    assert tr.result == sj.RESULTS.successful
+    assert int(tr.info["iterations"]) <= 4
+    n_pos, n_neg, n_zero = (int(x) for x in tr.info["inertia"])
+    assert n_pos == n_neg > 0 and n_zero == 0
+    ref = sj.min_accel(kf, sj.Klein(), samples_per_segment=32)
+    ts = np.linspace(float(kf.times[0]), float(kf.times[-1]), 201)
+    assert np.max(pose_error(tr.pose(ts), ref.pose(ts))) <= 2e-6
+
+
+def test_float32():
+    tr = sj.min_accel(
+        paper_keyframes(np.float32), scheme="quintic", samples_per_segment=4
+    )
+    assert tr.coeffs.dtype == jnp.float32
+    assert bool(tr.info["converged"])
+    assert planar_error(tr) <= 1e-3
+
+
+def test_so3_elements_jacobian_hessian_and_mixed_terms_are_autodiff():
+    """The split solve's rotation elements (Park–Brockett: J = αI) against autodiff."""
+    isotropic = True
+    from se3jax._methods.so3hermite import RotationMetric
+    from se3jax._methods.so3quintic import SO3QuinticScheme
+
+    rng = np.random.default_rng(7)
+    kf = random_keyframes(7, n=2, max_rel_angle=2.0)
+    local = (
+        jnp.asarray(kf.poses[:, :3, :3]),
+        jnp.asarray(rng.normal(size=(2, 3))),
+        jnp.asarray(rng.normal(size=(2, 3))),
+    )
+    J0 = jnp.eye(3) * 1.3
+    sch = SO3QuinticScheme()
+    U = jnp.linalg.cholesky(J0)
+
+    def en(x, h, J):
+        loc = sch.retract_local(local, x.reshape(2, 9))
+        return sch.element_energy(
+            loc, HermiteData(h, jnp.asarray(0.7)), RotationMetric(J, isotropic)
+        )
+
+    def res(x):
+        loc = sch.retract_local(local, x.reshape(2, 9))
+        return sch.element_residual(
+            loc,
+            HermiteData(jnp.asarray(0.6), jnp.asarray(0.7)),
+            RotationMetric(J0, isotropic),
+            U,
+        )
+
+    @jax.jit
+    def reference(x, h, J):
+        grad = jax.grad(en, argnums=(0, 1, 2))
+        H = jax.hessian(en)(x, h, J)
+        Gh = jax.jacfwd(lambda h: jax.grad(en)(x, h, J))(h)
+        GJ = jax.jacfwd(lambda J: jax.grad(en)(x, h, J))(J).reshape(18, 9)
+        return en(x, h, J), grad(x, h, J)[0], H, Gh, GJ, res(x), jax.jacfwd(res)(x)
+
+    x0, h0 = jnp.zeros(18), jnp.asarray(0.6)
+    want = reference(x0, h0, J0)
+
+    @jax.jit
+    def structured():
+        d = HermiteData(h0, jnp.asarray(0.7))
+        met = RotationMetric(J0, isotropic)
+        Jr, r = sch.residual_jacobian(local, d, met, U)
+        return (*sch.energy_hessian(local, d, met, mixed=True), r, Jr)
+
+    for name, x, y in zip(
+        ("e", "g", "H", "Gh", "GJ", "r", "J"), structured(), want, strict=True
+    ):
+        scale = np.max(np.abs(y))
+        np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-9 * scale, err_msg=name)

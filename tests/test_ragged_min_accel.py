@@ -1,4 +1,4 @@
-"""Ragged batches through min_accel, Gauss–Newton on hermite elements: a padded
+"""Ragged batches through min_accel, Gauss–Newton on hermite (and quintic) elements: a padded
 member's result equals its own unpadded solve (fixtures: tests/ragged.py).
 Other solvers: test_ragged_solvers.py; gradients: test_ragged_gradient.py.
 
@@ -31,3 +31,17 @@ def test_min_accel_hermite_ragged_batch_of_256(twists):
         batched_solve=lambda k: sj.min_accel(k, certify=False, batch_chunk=96),
     )
     print(f"hermite {twists}: max relative pose difference {worst:.2e}")
+
+
+@pytest.mark.slow
+def test_min_accel_quintic_ragged_batch():
+    # One segment padded by one keyframe, and no padding: the twist rates of
+    # the padded nodes are fixed at rest and never evaluated.
+    sets = ragged_sets(8, SHORT, twists=True, seed=2)
+    worst = compare_with_individual(
+        sets,
+        lambda k: sj.min_accel(k, scheme="quintic"),
+        1e-9,
+        info_keys=("converged", "iterations"),
+    )
+    print(f"quintic: max relative pose difference {worst:.2e}")

@@ -365,9 +365,9 @@ def min_accel(
             ``LeftInvariant(W)`` or ``LeftInvariant.product(J, β)``.
         scheme: ``"hermite"`` (Lie-group cubic Hermite elements, C¹, fourth
             order, default), ``"quintic"`` (Lie-group quintic Hermite
-            elements with a twist rate per node, C², sixth order; solved as
-            one coupled SE(3) problem for every metric, Klein by Newton) or
-            ``"fd"`` (finite differences, second order).
+            elements with a twist rate per node, C², sixth order; product
+            metrics split as for hermite, the Klein form coupled, by Newton)
+            or ``"fd"`` (finite differences, second order).
         samples_per_segment: steps per keyframe interval (static; default 4 for
             hermite, 2 for quintic, 16 for fd).
         solver: ``"gauss-newton"`` (default), ``"newton"`` (exact banded
@@ -418,8 +418,8 @@ def min_accel(
             solve with its Hessian: the same discrete stationary curve as the
             coupled Newton solve (SE(3) is SO(3) over the dual numbers, and
             the Klein energy the dual part of the rotation's energy).
-            Default ``None``: split wherever the metric allows it and the
-            scheme is ``"hermite"``; ``False`` solves the coupled SE(3)
+            Default ``None``: split wherever the metric and the scheme allow
+            it (product metrics: hermite and quintic; Klein: hermite); ``False`` solves the coupled SE(3)
             problem (discretised in the position too). The returned
             trajectory's ``method`` is ``"min_accel-split"`` when split; its
             ``info`` then describes the rotation's solve (``iterations``,
@@ -479,15 +479,16 @@ def min_accel(
             f"LeftInvariant), got {type(metric).__name__}"
         )
     # (Structure only: eval_shape runs no device computation.)
-    splits = jax.eval_shape(metric.product_parts) is not None and scheme == "hermite"
+    splits = jax.eval_shape(metric.product_parts) is not None and scheme != "fd"
     dual = isinstance(metric, Klein) and scheme == "hermite"
     if decouple is None:
         decouple = splits or dual
     elif decouple and not (splits or dual):
         raise ValueError(
             "min_accel: decouple=True needs a product metric (ParkBrockett or "
-            "LeftInvariant.product(J, beta)) or the Klein form, and "
-            f"scheme='hermite'; got {type(metric).__name__} with scheme={scheme!r}"
+            "LeftInvariant.product(J, beta)) with scheme='hermite' or 'quintic', "
+            f"or the Klein form with scheme='hermite'; got {type(metric).__name__} "
+            f"with scheme={scheme!r}"
         )
     dual = dual and bool(decouple)
     indefinite = isinstance(metric, Klein) or metric.definite is False
@@ -541,7 +542,7 @@ def min_accel(
     if decouple and not dual:
         from se3jax._methods.split import jitted_split
 
-        solve, kw = jitted_split(at_top_level()), {}
+        solve, kw = jitted_split(at_top_level()), {"scheme_name": scheme}
     else:
         solve = jitted_solve(at_top_level())
         kw = {"scheme_name": scheme, "dual": dual}

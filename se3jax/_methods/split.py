@@ -30,6 +30,7 @@ import numpy as np
 from se3jax._linalg.operator import BandedOperator
 from se3jax._methods.expmap import hermite_acc, hermite_coeffs, spline_slopes
 from se3jax._methods.so3hermite import RotationMetric, SO3HermiteScheme
+from se3jax._methods.so3quintic import SO3QuinticScheme
 from se3jax._model.ragged import num_valid
 from se3jax._model.trajectory import Trajectory
 from se3jax._model.validate import with_status
@@ -39,6 +40,9 @@ from se3jax._util.chunks import in_chunks
 from se3jax._util.compile import compiler_options
 
 __all__ = ["jitted_split", "position_spline", "rotation_problem", "rotation_run"]
+
+# The rotation's elements for each of min_accel's schemes that split.
+ROTATION_SCHEMES = {"hermite": SO3HermiteScheme, "quintic": SO3QuinticScheme}
 
 
 def position_spline(kf):
@@ -101,11 +105,13 @@ def _rounding_energy(kf, metric: RotationMetric, t_nodes):
     return (kf.times[-1] - kf.times[0]) * jnp.sum(scale * a * a)
 
 
-def rotation_problem(kf, rmetric: RotationMetric, m: int, U=None) -> Problem:
+def rotation_problem(
+    kf, rmetric: RotationMetric, m: int, U=None, scheme_name: str = "hermite"
+) -> Problem:
     """The rotation's discretised problem on ``m`` steps per keyframe interval."""
     from se3jax._methods.minaccel import node_times
 
-    scheme = SO3HermiteScheme()
+    scheme = ROTATION_SCHEMES[scheme_name]()
     t_nodes = node_times(kf.times, m)
     nn = scheme.num_nodes(t_nodes)
     mask = scheme.free_mask(kf, nn, np.arange(kf.n) * m)
@@ -122,6 +128,7 @@ def rotation_run(
     history_len,
     certify,
     keep_linearisation=False,
+    scheme_name="hermite",
 ):
     """Solve the rotation's problem from its warm start (never differentiated).
 
@@ -134,7 +141,7 @@ def rotation_run(
     """
     from se3jax._methods.minaccel import MINIMISERS, node_times, solve_and_certify
 
-    scheme = SO3HermiteScheme()
+    scheme = ROTATION_SCHEMES[scheme_name]()
     key_idx = np.arange(kf.n) * m
     tol = controls[0]
     dtype = kf.dtype
@@ -142,7 +149,7 @@ def rotation_run(
     nn = scheme.num_nodes(t_nodes)
     state0 = scheme.initial_state(kf, m, key_idx)
     U = jnp.linalg.cholesky(rmetric.J.astype(dtype)) if solver in MINIMISERS else None
-    p = rotation_problem(kf, rmetric, m, U)
+    p = rotation_problem(kf, rmetric, m, U, scheme_name)
     fi = jnp.finfo(dtype)
     floor = _rounding_energy(kf, rmetric, t_nodes)
 
@@ -150,7 +157,9 @@ def rotation_run(
         return (tol * tol + 32 * fi.eps) * (E0 + fi.tiny) + floor
 
     def exact(state):
-        terms = element_terms(rotation_problem(kf, rmetric, m), state)
+        terms = element_terms(
+            rotation_problem(kf, rmetric, m, None, scheme_name), state
+        )
         return terms, BandedOperator.from_elements(terms.H, scheme.width, p.mask)
 
     if keep_linearisation:
@@ -182,18 +191,19 @@ def _solve_split_impl(
     batch_chunk=None,
     status=None,
     minimum=True,
+    scheme_name="hermite",
 ):
     # ``status``: merged into the result inside this program (as _solve_impl).
     from se3jax._methods.minaccel import node_times, solution_energy
 
-    scheme = SO3HermiteScheme()
+    scheme = ROTATION_SCHEMES[scheme_name]()
     key_idx = np.arange(kf.n) * m
     nn = scheme.num_nodes(node_times(kf.times, m))
     J, beta, isotropic = metric.product_parts()
     rmetric = RotationMetric(J, isotropic=isotropic)
 
     def problem(kf, rmetric):
-        return rotation_problem(kf, rmetric, m)
+        return rotation_problem(kf, rmetric, m, None, scheme_name)
 
     def run(kf, rmetric, controls):
         return rotation_run(
@@ -204,6 +214,7 @@ def _solve_split_impl(
             solver=solver,
             history_len=history_len,
             certify=certify,
+            scheme_name=scheme_name,
         )
 
     if batch_chunk is not None:
@@ -211,9 +222,9 @@ def _solve_split_impl(
     anchor = lambda state, kf: scheme.anchor(state, kf, key_idx)  # noqa: E731
     tangent = lambda s, kf, dkf: scheme.fixed_tangent(s, kf, dkf, key_idx)  # noqa: E731
     solve = implicit_solution(run, problem, anchor, scheme, nn, tangent)
-    (R, w), info = solve(kf, rmetric, controls)
+    state, info = solve(kf, rmetric, controls)
     info = dict(info)
-    rot_energy = solution_energy(problem, kf, rmetric, (R, w), info["energy"])
+    rot_energy = solution_energy(problem, kf, rmetric, state, info["energy"])
 
     cpos, epos = position_spline(kf)
     epos = beta.astype(kf.dtype) * epos
@@ -226,7 +237,8 @@ def _solve_split_impl(
 
     t_nodes = node_times(kf.times, m)
     h = jnp.diff(t_nodes)
-    rc = scheme.coefficients((R, w), h)  # (E, 4, 3)
+    R = state[0]
+    rc = scheme.coefficients(state, h)  # (E, D, 3)
     E = h.shape[0]
     bases = jnp.zeros((E, 4, 4), kf.dtype).at[:, :3, :3].set(R[:-1]).at[:, 3, 3].set(1)
     coeffs = jnp.concatenate([rc, jnp.zeros_like(rc)], -1)
@@ -250,6 +262,7 @@ def jitted_split(top_level: bool = False):
             "certify",
             "batch_chunk",
             "minimum",
+            "scheme_name",
         ),
         compiler_options=compiler_options() if top_level else None,
     )

@@ -157,8 +157,8 @@ def _build_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
         "--scheme",
         choices=SCHEMES,
         help="min-accel's discretisation: hermite (cubic Lie-group Hermite "
-        "elements, C¹, fourth order; default), quintic (C², sixth order, "
-        "solved coupled) or fd (finite differences, second order)",
+        "elements, C¹, fourth order; default), quintic (C², sixth order) "
+        "or fd (finite differences, second order)",
     )
     ip.add_argument(
         "--coupled",
