@@ -622,14 +622,20 @@ def main(argv=None):
                 f"- to reach {target:g}: se3jax {1e3 * a:.3f} ms, solve_bvp "
                 f"{1e3 * b:.3f} ms per problem: {b / a:.2g}× the throughput."
             )
+
+        def ms(t):
+            return "not reached" if np.isnan(t) else f"{1e3 * t:.3f} ms"
+
         for target in (1e-4, 1e-6):
-            q, c = (
-                time_to(pts, f"se3jax {n_}", target) for n_ in ("quintic", "hermite")
-            )
-            lines.append(
-                f"- coupled, to reach {target:g}: quintic {1e3 * q:.3f} ms, hermite "
-                f"{1e3 * c:.3f} ms per problem."
-            )
+            for label, q_, c_ in (
+                ("split", "split-quintic", "split m"),
+                ("coupled", "quintic", "hermite"),
+            ):
+                q, c = (time_to(pts, f"se3jax {n_}", target) for n_ in (q_, c_))
+                lines.append(
+                    f"- {label}, to reach {target:g}: quintic {ms(q)}, hermite "
+                    f"{ms(c)} per problem."
+                )
         write("Accuracy against time: se3jax and solve_bvp", lines)
     if 4 in cases:
         rows = case_metrics(args.quick, repeats)

@@ -55,6 +55,29 @@ __all__ = ["HermiteScheme"]
 QUAD_POINTS = 3
 
 
+def finish_rows(J, r, z, R0, w, on):
+    """The element residual's rows from the points': base rotation, weights, ragged flag.
+
+    ``J`` ``(q, 6, n)`` and ``r`` ``(q, 6)`` at the points, ``z`` ``(q, 2, 3)``
+    the halves ``e^â u`` before the base rotation R₀, ``w`` ``(q,)`` the
+    square-root weights; returns ``((6q, n), (6q,))``.
+    """
+    # ∂/∂w₀ of R₀(z + w₀ × z) is −R₀ ẑ, for each half of the residual.
+    rz = -jnp.sum(R0[:, :, None] * skew(z)[..., None, :, :], -2).reshape(-1, 6, 3)
+    J = J.at[:, :, :3].add(rz)
+    w = w[:, None, None]
+    J, r = (w * J).reshape(-1, J.shape[-1]), (w[..., 0] * r).reshape(-1)
+    if on is not None:
+        J, r = on * J, on * r
+    return J, r
+
+
+def gauss_legendre(points: int):
+    """``(x, w)``: Gauss–Legendre nodes and weights on [0, 1] (numpy, static)."""
+    x, w = np.polynomial.legendre.leggauss(points)
+    return 0.5 * (x + 1), 0.5 * w
+
+
 def _t(R):
     return jnp.swapaxes(R, -1, -2)
 
@@ -276,9 +299,7 @@ class HermiteScheme:
     default_samples = 4
 
     def __init__(self, quad_points: int = QUAD_POINTS):
-        x, w = np.polynomial.legendre.leggauss(quad_points)
-        self.x = 0.5 * (x + 1)  # on [0, 1]
-        self.w = 0.5 * w
+        self.x, self.w = gauss_legendre(quad_points)
 
     # -- state ---------------------------------------------------------------
     @staticmethod
@@ -408,14 +429,9 @@ class HermiteScheme:
         Jd, Jv, Jm = Jy[:, :6], Jy[:, 6:12], Jy[:, 12:]
         K = Jd + Jm @ C
         J = jnp.concatenate([-(K @ P0), Jv, K @ P1, Jm @ P1], 1).reshape(-1, 6, 24)
-        # ∂/∂w₀ of R₀(z + w₀ × z) is −R₀ ẑ, for each half of the residual.
-        rz = -jnp.sum(R0[:, :, None] * skew(z)[..., None, :, :], -2).reshape(-1, 6, 3)
-        J = J.at[:, :, :3].add(rz)
-        w = jnp.sqrt(h * jnp.asarray(self.w, h.dtype))[:, None, None]
-        J, r = (w * J).reshape(-1, 24), (w[..., 0] * r).reshape(-1)
-        if d.on is not None:
-            J, r = d.on * J, d.on * r
-        return J, r
+        return finish_rows(
+            J, r, z, R0, jnp.sqrt(h * jnp.asarray(self.w, h.dtype)), d.on
+        )
 
     def energy_hessian(
         self, local, d: HermiteData, metric: Metric, mixed: bool = False

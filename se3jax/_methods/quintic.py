@@ -23,6 +23,8 @@ transports V and V̇, see :meth:`QuinticScheme.retract`).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -32,6 +34,8 @@ from se3jax._methods.hermite import (
     HermiteData,
     HermiteScheme,
     element_terms_y,
+    finish_rows,
+    gauss_legendre,
     hermite_basis,
     past_last,
 )
@@ -48,9 +52,15 @@ from se3jax.lie.phi import (
     twist_and_rate,
 )
 from se3jax.lie.se3 import exp, inverse, log
-from se3jax.lie.so3 import skew
 
-__all__ = ["QuinticScheme", "end_data", "quintic_coeffs"]
+__all__ = [
+    "ElementMap",
+    "QuinticScheme",
+    "element_map",
+    "end_data",
+    "map_hessian",
+    "quintic_coeffs",
+]
 
 # Gauss–Legendre points per step. Five integrate degree 9 exactly; at about
 # 1 rad per step they move the solution by ~1% of the elements' own error
@@ -93,6 +103,82 @@ def end_data(delta, V1, A1):
     return m, dexp_inv_apply(delta, A1 - dphi_mm)
 
 
+class ElementMap(NamedTuple):
+    """A quintic element's coordinates y and the first-order map x → y (d = 6 or 3).
+
+    ``y = (Δ, V₀, V̇₀, m, n)`` with ``(m, n) = Ψ(Δ', V₁, V̇₁)`` (the end data);
+    to first order ``Δ' ≈ Δ + Φ(Δ)⁻¹δ₁ − Φ(−Δ)⁻¹δ₀``. ``u = (Δ, V₁, V̇₁)`` are
+    Ψ's arguments, ``Ju = ∂u/∂x`` (3d, 6d), ``dpsi = ∂Ψ/∂u`` (2d, 3d) and
+    ``M = ∂y/∂x`` (5d, 6d), x ordered ``(δ₀, dV₀, dV̇₀, δ₁, dV₁, dV̇₁)``;
+    ``P0, P1 = Φ(−Δ)⁻¹, Φ(Δ)⁻¹``.
+    """
+
+    y: Float[Array, " 5d"]
+    M: Float[Array, "5d 6d"]
+    u: Float[Array, " 3d"]
+    Ju: Float[Array, "3d 6d"]
+    dpsi: Float[Array, "2d 3d"]
+    P0: Float[Array, "d d"]
+    P1: Float[Array, "d d"]
+
+
+def element_map(delta, V0, A0, V1, A1, inv_apply, end) -> ElementMap:
+    """:class:`ElementMap` of an element, Φ⁻¹ acting by ``inv_apply`` and Ψ = ``end``.
+
+    Ψ's derivatives along (Δ, V₁) by forward mode (2d directions in one
+    trace); ``∂m/∂V̇₁ = 0``, ``∂n/∂V̇₁ = Φ(Δ)⁻¹``.
+    """
+    d = delta.shape[-1]
+    dt = delta.dtype
+    eye = jnp.eye(d, dtype=dt)
+    z = jnp.zeros((d, d), dt)
+    P1, P0 = jnp.swapaxes(
+        inv_apply(jnp.stack([delta, -delta])[:, None], eye[None]), -1, -2
+    )
+    u = jnp.concatenate([delta, V1, A1])
+
+    def psi(u):
+        return jnp.concatenate(end(u[:d], u[d : 2 * d], u[2 * d :]))
+
+    mn, dpsi = jax.vmap(lambda t: jax.jvp(psi, (u,), (t,)), out_axes=(None, -1))(
+        jnp.eye(3 * d, 2 * d, dtype=dt).T
+    )
+    dpsi = jnp.concatenate([dpsi, jnp.concatenate([z, P1])], 1)
+    Ju = jnp.block([[-P0, z, z, P1, z, z], [z, z, z, z, eye, z], [z, z, z, z, z, eye]])
+    M = jnp.concatenate(
+        [Ju[:d], jnp.block([[z, eye, z, z, z, z], [z, z, eye, z, z, z]]), dpsi @ Ju]
+    )
+    return ElementMap(jnp.concatenate([delta, V0, A0, mn]), M, u, Ju, dpsi, P0, P1)
+
+
+def map_hessian(em: ElementMap, gy, Hy, inv_apply, end):
+    """``∇²_x (e ∘ y)`` at x = 0 from ``g_y``, ``H_y``: ``Mᵀ H_y M`` plus the map's curvature.
+
+    The map is curved through ``Δ' = log(exp(−δ₀) exp(Δ) exp(δ₁))`` (closed
+    form: the rows of ``Φ(±Δ)⁻¹`` differentiated, contracted with
+    ``q = ∂(g_y · y)/∂Δ'``, polarised on each node; no matrix log is
+    differentiated) and through Ψ (``∇²(g_{mn} · Ψ)`` in u by forward over
+    forward, a smaller program than ``jax.hessian``'s reverse pass).
+    """
+    d = em.P0.shape[0]
+    eye = jnp.eye(d, dtype=gy.dtype)
+    g_mn = gy[3 * d :]
+    q = gy[:d] + em.dpsi[:, :d].T @ g_mn
+
+    def psi(u):
+        return jnp.concatenate(end(u[:d], u[d : 2 * d], u[2 * d :]))
+
+    H_psi = jax.jacfwd(jax.jacfwd(lambda u: g_mn @ psi(u)))(em.u)
+    Kp, Km = jax.vmap(lambda t: jax.jacfwd(lambda s: inv_apply(s, eye) @ q)(t))(
+        jnp.stack([em.u[:d], -em.u[:d]])
+    )
+    B1, B0, Mx = (Kp @ em.P1).T, -(Km @ em.P0).T, Km @ em.P1
+    Hd = jnp.block([[0.5 * (B0 + B0.T), Mx], [Mx.T, 0.5 * (B1 + B1.T)]])
+    idx = np.r_[0:d, 3 * d : 4 * d]
+    H = em.M.T @ Hy @ em.M + em.Ju.T @ H_psi @ em.Ju
+    return H.at[np.ix_(idx, idx)].add(Hd)
+
+
 def _moved(T, x):
     # Ad_{T⁻¹} x: a body twist seen from the pose g T (T = exp(δ)).
     R, p = T[..., :3, :3], T[..., :3, 3]
@@ -120,9 +206,7 @@ class QuinticScheme:
     default_samples = 2
 
     def __init__(self, quad_points: int = QUAD_POINTS):
-        x, w = np.polynomial.legendre.leggauss(quad_points)
-        self.x = 0.5 * (x + 1)  # on [0, 1]
-        self.w = 0.5 * w
+        self.x, self.w = gauss_legendre(quad_points)
 
     # -- state ---------------------------------------------------------------
     @staticmethod
@@ -180,6 +264,12 @@ class QuinticScheme:
         m1, n1 = end_data(delta, V[1], A[1])
         return delta, V[0], A[0], m1, n1
 
+    @staticmethod
+    def _map(local) -> ElementMap:
+        g, V, A = local
+        delta = log(inverse(g[0]) @ g[1])
+        return element_map(delta, V[0], A[0], V[1], A[1], dexp_inv_apply, end_data)
+
     def _accel(self, y, h, metric: Metric):
         xi, dxi, ddxi = self._points(y, h)
         return metric.covariant_accel(*twist_and_rate(xi, dxi, ddxi)), xi
@@ -223,46 +313,17 @@ class QuinticScheme:
             ``(δ_k, dV_k, dV̇_k, δ_{k+1}, dV_{k+1}, dV̇_{k+1})``; r equals
             :meth:`element_residual`.
         """
-        g, V, A = local
         h = d.h
-        delta = log(inverse(g[0]) @ g[1])
-        eye = jnp.eye(6, dtype=h.dtype)
-        P1, P0 = jnp.swapaxes(
-            dexp_inv_apply(jnp.stack([delta, -delta])[:, None], eye[None]), -1, -2
-        )
-        # (m, n) and their derivatives in (Δ, V₁) (6 + 6 directions at once).
-        mn, dmn = jax.vmap(
-            lambda t: jax.jvp(
-                lambda dl, v: jnp.stack(end_data(dl, v, A[1])),
-                (delta, V[1]),
-                (t[:6], t[6:]),
-            ),
-            out_axes=(None, -1),
-        )(jnp.eye(12, dtype=h.dtype))
-        y = (delta, V[0], A[0], mn[0], mn[1])
-        R0 = g[0, :3, :3]
+        em = self._map(local)
+        R0 = local[0][0, :3, :3]
         basis = self._basis(h)  # (3, q, 5)
         r, z, Jp = jax.vmap(lambda a, b, c: point_jacobian(a, b, c, metric, U, R0))(
-            *self._points(y, h)
+            *self._points(tuple(em.y.reshape(5, 6)), h)
         )  # (q, 6), (q, 2, 3), (q, 3, 6, 6)
         bq = jnp.transpose(basis, (1, 0, 2))[:, :, None, :, None]  # (q, k, 1, j, 1)
         Jy = jnp.sum(bq * Jp[:, :, :, None, :], 1).reshape(-1, 30)
-        Jd, Jv0, Ja0, Jm, Jn = (Jy[:, 6 * i : 6 * i + 6] for i in range(5))
-        # ∂r/∂Δ' and ∂r/∂V₁ through (m, n); ∂n/∂V̇₁ = Φ(Δ)⁻¹ = P1.
-        Jmn = jnp.concatenate([Jm, Jn], 1)
-        dmn = dmn.reshape(12, 12)  # rows (m, n), columns (Δ, V₁)
-        K = Jd + Jmn @ dmn[:, :6]
-        J = jnp.concatenate(
-            [-(K @ P0), Jv0, Ja0, K @ P1, Jmn @ dmn[:, 6:], Jn @ P1], 1
-        ).reshape(-1, 6, 36)
-        # ∂/∂w₀ of R₀(z + w₀ × z) is −R₀ ẑ, for each half of the residual.
-        rz = -jnp.sum(R0[:, :, None] * skew(z)[..., None, :, :], -2).reshape(-1, 6, 3)
-        J = J.at[:, :, :3].add(rz)
-        w = self._weights(h)[:, None, None]
-        J, r = (w * J).reshape(-1, 36), (w[..., 0] * r).reshape(-1)
-        if d.on is not None:
-            J, r = d.on * J, d.on * r
-        return J, r
+        J = (Jy @ em.M).reshape(-1, 6, 36)
+        return finish_rows(J, r, z, R0, self._weights(h), d.on)
 
     def energy_hessian(
         self, local, d: HermiteData, metric: Metric, mixed: bool = False
@@ -294,56 +355,12 @@ class QuinticScheme:
             ``(δ_k, dV_k, dV̇_k, δ_{k+1}, dV_{k+1}, dV̇_{k+1})``; with ``mixed``
             also ``(∂g/∂h, ∂g/∂θ)``, ``(36,)`` and ``(36, P)``.
         """
-        g, V, A = local
-        h = d.h
-        dt = h.dtype
-        delta = log(inverse(g[0]) @ g[1])
-        eye = jnp.eye(6, dtype=dt)
-        P1, P0 = jnp.swapaxes(
-            dexp_inv_apply(jnp.stack([delta, -delta])[:, None], eye[None]), -1, -2
+        em = self._map(local)
+        e, gy, Hy, mixed_y = element_terms_y(
+            self, em.y.reshape(5, 6), d.h, metric, mixed
         )
-        u = jnp.concatenate([delta, V[1], A[1]])  # Ψ's arguments
-
-        def psi(u):
-            return jnp.concatenate(end_data(u[:6], u[6:12], u[12:]))
-
-        mn, dpsi = jax.vmap(lambda t: jax.jvp(psi, (u,), (t,)), out_axes=(None, -1))(
-            jnp.eye(18, 12, dtype=dt).T
-        )  # (12,), (12, 12): columns (Δ, V₁)
-        # Columns V̇₁: ∂m/∂V̇₁ = 0, ∂n/∂V̇₁ = Φ(Δ)⁻¹ (rows m, then n).
-        dpsi = jnp.concatenate([dpsi, jnp.concatenate([jnp.zeros((6, 6), dt), P1])], 1)
-        y = jnp.stack([delta, V[0], A[0], mn[:6], mn[6:]])
-        e, gy, Hy, mixed_y = element_terms_y(self, y, h, metric, mixed)
-        # x → (Δ', V₁', V̇₁') and x → y, to first order.
-        z6 = jnp.zeros((6, 6), dt)
-        Ju = jnp.block(
-            [
-                [-P0, z6, z6, P1, z6, z6],
-                [z6, z6, z6, z6, eye, z6],
-                [z6, z6, z6, z6, z6, eye],
-            ]
-        )  # (18, 36)
-        M = jnp.concatenate(
-            [
-                Ju[:6],
-                jnp.block([[z6, eye, z6, z6, z6, z6], [z6, z6, eye, z6, z6, z6]]),
-                dpsi @ Ju,
-            ],
-            0,
-        )  # (30, 36)
-        g_mn = gy[18:]
-        q = gy[:6] + dpsi[:, :6].T @ g_mn  # ∂(g_y · y)/∂Δ'
-        # (Forward over forward: a smaller program than jax.hessian's reverse pass.)
-        H_psi = jax.jacfwd(jax.jacfwd(lambda u: g_mn @ psi(u)))(u)
-        # q · ∇²Δ' in (δ₀, δ₁): rows of the action Φ(±Δ)⁻¹, differentiated.
-        Kp, Km = jax.vmap(
-            lambda t: jax.jacfwd(lambda s: dexp_inv_apply(s, eye) @ q)(t)
-        )(jnp.stack([delta, -delta]))
-        B1, B0, Mx = (Kp @ P1).T, -(Km @ P0).T, Km @ P1
-        Hd = jnp.block([[0.5 * (B0 + B0.T), Mx], [Mx.T, 0.5 * (B1 + B1.T)]])
-        idx = np.r_[0:6, 18:24]
-        Hx = M.T @ Hy @ M + Ju.T @ H_psi @ Ju
-        Hx = Hx.at[np.ix_(idx, idx)].add(Hd)
+        Hx = map_hessian(em, gy, Hy, dexp_inv_apply, end_data)
+        M = em.M
         on = 1 if d.on is None else d.on
         if not mixed:
             return on * e, on * (M.T @ gy), on * Hx

@@ -20,7 +20,6 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import Array, Float
 
 from se3jax._methods.expmap import spline_slopes
@@ -28,6 +27,7 @@ from se3jax._methods.hermite import (
     QUAD_POINTS,
     HermiteData,
     HermiteScheme,
+    gauss_legendre,
     last_node,
     past_last,
     ymap_curvature,
@@ -37,7 +37,13 @@ from se3jax.lie import taylor as tl
 from se3jax.lie.phi import cross, rotate, so3_exp_apply
 from se3jax.lie.so3 import skew, so3_exp, so3_log, unskew
 
-__all__ = ["RotationMetric", "SO3HermiteScheme", "jr_apply", "jr_inv_apply"]
+__all__ = [
+    "RotationMetric",
+    "SO3HermiteScheme",
+    "jr_apply",
+    "jr_inv_apply",
+    "mixed_terms",
+]
 
 _V3 = Float[Array, "*b 3"]
 
@@ -90,6 +96,36 @@ def _rate(xi, dxi, ddxi):
     return w, jr_apply(xi, ddxi) + dw
 
 
+def mixed_terms(scheme, y, gy, Hy, M, h, metric: RotationMetric, powers):
+    """The element gradient's derivatives in the step length and in J: ``(∂g/∂h, ∂g/∂J)``.
+
+    Along an element of length h, ``A(s) = h⁻² Â(s/h)`` with Â a function of
+    the blocks of y scaled by ``h^p`` (``powers``: 0 for Δ, 1 for angular
+    velocities, 2 for their rates), so ``E = h⁻³ Ê(D_h y)`` and
+    ``∂g_y/∂h = ((p − 3) g_y + H_y (p y)) / h``. In J: for ``J = αI``,
+    ``A = ω̇`` does not depend on J and E is linear in it,
+    ``∂g_y/∂J_ab = Σ h w (D_a ω̇_b + ω̇_a D_b)`` (D = ∂ω̇/∂y, forward mode);
+    otherwise forward over reverse through ``scheme._energy_y``.
+
+    Returns:
+        ``(M^T ∂g_y/∂h, M^T ∂g_y/∂J)``: ``(n,)`` and ``(n, 9)`` (J row-major).
+    """
+    ny = y.shape[0]
+    p = jnp.repeat(jnp.asarray(powers, h.dtype), 3)
+    Gh = M.T @ ((p - 3) * gy + Hy @ (p * y)) / h
+    J, iso = metric.J.astype(h.dtype), metric.isotropic
+    if iso:
+        A, lin = jax.linearize(lambda t: scheme._accel(t, h, metric)[0], y)
+        D = jax.vmap(lin, out_axes=-1)(jnp.eye(ny, dtype=h.dtype))  # (q, 3, ny)
+        wq = h * jnp.asarray(scheme.w, h.dtype)
+        GJ = jnp.einsum("q,qai,qb->iab", wq, D, A)
+        GJ = (GJ + jnp.swapaxes(GJ, 1, 2)).reshape(ny, 9)
+    else:
+        GJ = jax.jacfwd(lambda JJ: jax.grad(scheme._energy_y)(y, h, JJ, iso))(J)
+        GJ = GJ.reshape(ny, 9)
+    return Gh, M.T @ GJ
+
+
 class SO3HermiteScheme:
     """Element functions of the SO(3) Hermite discretisation (static helper, no state).
 
@@ -104,9 +140,7 @@ class SO3HermiteScheme:
     default_samples = 4
 
     def __init__(self, quad_points: int = QUAD_POINTS):
-        x, w = np.polynomial.legendre.leggauss(quad_points)
-        self.x = 0.5 * (x + 1)
-        self.w = 0.5 * w
+        self.x, self.w = gauss_legendre(quad_points)
 
     # -- state ---------------------------------------------------------------
     @staticmethod
@@ -279,23 +313,7 @@ class SO3HermiteScheme:
         if not mixed:
             return on * e, on * gx, on * Hx
 
-        # ∂g/∂h from the Hessian: along an element of length h, A(s) =
-        # h⁻² Â(s/h) with Â depending on (Δ, hω₀, hm₁) only, so E(y; h) =
-        # h⁻³ Ê(Δ, hω₀, hm₁) and h ∂E/∂h = −3E + v·∂_v E (v = (ω₀, m₁)).
-        vel = jnp.concatenate([jnp.zeros(3, h.dtype), jnp.ones(6, h.dtype)])
-        Gh = M.T @ ((vel - 3) * gy + Hy @ (vel * y)) / h
-        if iso:
-            # A = ω̇ does not depend on J and E = Σ h w ω̇ᵀJω̇ is linear in it:
-            # ∂g_y/∂J_ab = Σ h w (D_a ω̇_b + ω̇_a D_b), D = ∂ω̇/∂y (forward mode).
-            A, lin = jax.linearize(lambda t: self._accel(t, h, metric)[0], y)
-            D = jax.vmap(lin, out_axes=-1)(jnp.eye(9, dtype=h.dtype))  # (q, 3, 9)
-            wq = h * jnp.asarray(self.w, h.dtype)
-            GJ = jnp.einsum("q,qai,qb->iab", wq, D, A)
-            GJ = (GJ + jnp.swapaxes(GJ, 1, 2)).reshape(9, 9)
-        else:
-            GJ = jax.jacfwd(lambda JJ: jax.grad(self._energy_y)(y, h, JJ, iso))(J)
-            GJ = GJ.reshape(9, 9)
-        Gw = M.T @ GJ
+        Gh, Gw = mixed_terms(self, y, gy, Hy, M, h, metric, (0, 1, 1))
         return on * e, on * gx, on * Hx, on * Gh, on * Gw
 
     @staticmethod

@@ -19,19 +19,29 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import numpy as np
-from jaxtyping import Array, Float
 
-from se3jax._methods.hermite import HermiteData, HermiteScheme, last_node, past_last
-from se3jax._methods.quintic import QUAD_POINTS, quintic_coeffs
+from se3jax._methods.hermite import (
+    HermiteData,
+    HermiteScheme,
+    gauss_legendre,
+    last_node,
+    past_last,
+)
+from se3jax._methods.quintic import (
+    QUAD_POINTS,
+    ElementMap,
+    element_map,
+    map_hessian,
+    quintic_coeffs,
+)
 from se3jax._methods.so3hermite import (
-    RotationMetric,
     SO3HermiteScheme,
     _rate,
     jr_apply,
     jr_inv_apply,
+    mixed_terms,
 )
-from se3jax.lie.phi import cross, rotate, so3_exp_apply
+from se3jax.lie.phi import cross, rotate
 from se3jax.lie.so3 import skew, so3_exp, so3_log
 
 __all__ = ["SO3QuinticScheme", "so3_end_data"]
@@ -56,9 +66,7 @@ class SO3QuinticScheme:
     default_samples = 2
 
     def __init__(self, quad_points: int = QUAD_POINTS):
-        x, w = np.polynomial.legendre.leggauss(quad_points)
-        self.x = 0.5 * (x + 1)
-        self.w = 0.5 * w
+        self.x, self.w = gauss_legendre(quad_points)
 
     # -- state ---------------------------------------------------------------
     @staticmethod
@@ -109,80 +117,32 @@ class SO3QuinticScheme:
         m1, n1 = so3_end_data(delta, w[1], a[1])
         return delta, jnp.concatenate([delta, w[0], a[0], m1, n1])
 
-    def _accel(self, y, h, metric: RotationMetric):
-        xi, dxi, ddxi = self._points(y, h)
-        return metric.covariant_accel(*_rate(xi, dxi, ddxi)), xi
+    # The same point kernels, energy and residual as the cubic elements
+    # (polymorphic in ``_y`` and ``_points``).
+    _accel = SO3HermiteScheme._accel
+    element_energy = SO3HermiteScheme.element_energy
+    _scaled = SO3HermiteScheme._scaled
+    element_residual = SO3HermiteScheme.element_residual
+    _energy_y = SO3HermiteScheme._energy_y
 
-    def element_energy(self, local, d: HermiteData, metric) -> Float[Array, ""]:
-        _, y = self._y(local)
-        A, _ = self._accel(y, d.h, metric)
-        e = jnp.sum(d.h * jnp.asarray(self.w, d.h.dtype) * metric.inner(A, A))
-        return e if d.on is None else d.on * e
-
-    def _scaled(self, y, h, metric, U):
-        # z_q = √(w_q h) exp(ξ_q) Uᵀ A_q: the residual before the base rotation.
-        A, xi = self._accel(y, h, metric)
-        r = so3_exp_apply(xi, jnp.einsum("ji,qj->qi", U, A))
-        return jnp.sqrt(h * jnp.asarray(self.w, h.dtype))[:, None] * r
-
-    def element_residual(self, local, d: HermiteData, metric, U) -> Float[Array, " m"]:
-        _, y = self._y(local)
-        r = rotate(local[0][0], self._scaled(y, d.h, metric, U)).reshape(-1)
-        return r if d.on is None else d.on * r
-
-    def _element_map(self, local):
-        """y, and the first-order map x → y ``(15, 18)`` with its pieces.
-
-        ``Δ' ≈ Δ + J_r(Δ)⁻¹δ₁ − J_r(−Δ)⁻¹δ₀``; ``(m, n) = Ψ(Δ', ω₁', ω̇₁')``
-        (:func:`so3_end_data`) by forward mode along (Δ, ω₁), and
-        ``∂n/∂ω̇₁ = J_r(Δ)⁻¹``.
-
-        Returns:
-            ``(delta, y, M, Ju, u, P0, P1, dpsi)``: ``Ju`` maps x to Ψ's
-            arguments ``u = (Δ', ω₁', ω̇₁')`` (9, 18), ``dpsi = ∂Ψ/∂u`` (6, 9).
-        """
+    @staticmethod
+    def _map(local) -> ElementMap:
         R, w, a = local
         delta = so3_log(jnp.swapaxes(R[0], -1, -2) @ R[1])
-        dt = delta.dtype
-        eye = jnp.eye(3, dtype=dt)
-        P1, P0 = jnp.swapaxes(
-            jr_inv_apply(jnp.stack([delta, -delta])[:, None], eye[None]), -1, -2
-        )
-        u = jnp.concatenate([delta, w[1], a[1]])
-        mn, dpsi = jax.vmap(lambda t: jax.jvp(_psi, (u,), (t,)), out_axes=(None, -1))(
-            jnp.eye(9, 6, dtype=dt).T
-        )  # (6,), (6, 6): columns (Δ, ω₁)
-        dpsi = jnp.concatenate(
-            [dpsi, jnp.concatenate([jnp.zeros((3, 3), dt), P1])], 1
-        )  # (6, 9)
-        z3 = jnp.zeros((3, 3), dt)
-        Ju = jnp.block(
-            [
-                [-P0, z3, z3, P1, z3, z3],
-                [z3, z3, z3, z3, eye, z3],
-                [z3, z3, z3, z3, z3, eye],
-            ]
-        )  # (9, 18)
-        M = jnp.concatenate(
-            [
-                Ju[:3],
-                jnp.block([[z3, eye, z3, z3, z3, z3], [z3, z3, eye, z3, z3, z3]]),
-                dpsi @ Ju,
-            ]
-        )  # (15, 18)
-        y = jnp.concatenate([delta, w[0], a[0], mn])
-        return delta, y, M, Ju, u, P0, P1, dpsi
+        return element_map(delta, w[0], a[0], w[1], a[1], jr_inv_apply, so3_end_data)
 
     def residual_jacobian(self, local, d: HermiteData, metric, U):
         """Residual and its Jacobian in the node increments at x = 0 (``(3q, 18)``, ``(3q,)``).
 
-        Chain rule through y = (Δ, ω₀, ω̇₀, m, n) (:meth:`_element_map`), so
+        Chain rule through y = (Δ, ω₀, ω̇₀, m, n)
+        (:func:`se3jax._methods.quintic.element_map`), so
         no logarithm is differentiated; the base rotation ``R₀ exp(δ₀)`` adds
         ``−R₀ ẑ`` in the δ₀ columns. Equal to forward mode through
         :meth:`element_residual` after :meth:`retract_local` (tested).
         """
         R0 = local[0][0]
-        _, y, M, *_ = self._element_map(local)
+        em = self._map(local)
+        y, M = em.y, em.M
         z, lin = jax.linearize(lambda t: self._scaled(t, d.h, metric, U), y)
         Jz = jax.vmap(lin, out_axes=-1)(jnp.eye(15, dtype=y.dtype))  # (q, 3, 15)
         J = jnp.einsum("ab,qbj->qaj", R0, Jz @ M)
@@ -193,21 +153,14 @@ class SO3QuinticScheme:
             J, r = d.on * J, d.on * r
         return J, r
 
-    def _energy_y(self, y, h, J, isotropic):
-        A, _ = self._accel(y, h, RotationMetric(J, isotropic=isotropic))
-        wq = h * jnp.asarray(self.w, h.dtype)
-        return jnp.sum(wq * jnp.einsum("qi,ij,qj->q", A, J.astype(A.dtype), A))
-
     def energy_hessian(self, local, d: HermiteData, metric, mixed: bool = False):
         """Energy, gradient and exact Hessian in the node increments at x = 0.
 
-        ``∇²e = Mᵀ ∇²F M + ∇²(∇F · Y)`` through the element map x → y = Y(x)
-        (:meth:`_element_map`), F the element energy in y (15 variables, one
-        forward-over-reverse pass). Y is curved through
-        ``Δ' = log(exp(−δ₀) exp(Δ) exp(δ₁))`` (closed form, contracted with
-        ``q = ∂(∇F · Y)/∂Δ'``) and through ``(m, n) = Ψ(Δ', ω₁, ω̇₁)``
-        (forward over forward, 9 variables). Equal to ``jax.hessian`` of
-        :meth:`element_energy` after :meth:`retract_local` (tested).
+        ``∇²e = Mᵀ ∇²F M + ∇²(∇F · Y)`` through the element map x → y = Y(x),
+        F the element energy in y (15 variables, one forward-over-reverse
+        pass), the map's curvature by
+        :func:`se3jax._methods.quintic.map_hessian`. Equal to ``jax.hessian``
+        of :meth:`element_energy` after :meth:`retract_local` (tested).
 
         Returns:
             ``(e, g, H)``: ``()``, ``(18,)``, ``(18, 18)``, variables
@@ -215,8 +168,8 @@ class SO3QuinticScheme:
             also ``(∂g/∂h, ∂g/∂J)``, ``(18,)`` and ``(18, 9)`` (J row-major).
         """
         h, J, iso = d.h, metric.J.astype(d.h.dtype), metric.isotropic
-        delta, y, M, Ju, u, P0, P1, dpsi = self._element_map(local)
-        eye = jnp.eye(3, dtype=h.dtype)
+        em = self._map(local)
+        y, M = em.y, em.M
 
         def grad_F(t):
             e, g = jax.value_and_grad(self._energy_y)(t, h, J, iso)
@@ -226,37 +179,13 @@ class SO3QuinticScheme:
             lambda v: jax.jvp(grad_F, (y,), (v,), has_aux=True)[1:],
             out_axes=(0, None),
         )(jnp.eye(15, dtype=h.dtype))
-        g_mn = gy[9:]
-        q = gy[:3] + dpsi[:, :3].T @ g_mn  # ∂(∇F · Y)/∂Δ'
-        H_psi = jax.jacfwd(jax.jacfwd(lambda u: g_mn @ _psi(u)))(u)
-        Kp, Km = jax.vmap(lambda t: jax.jacfwd(lambda s: jr_inv_apply(s, eye) @ q)(t))(
-            jnp.stack([delta, -delta])
-        )
-        B1, B0, Mx = (Kp @ P1).T, -(Km @ P0).T, Km @ P1
-        Hd = jnp.block([[0.5 * (B0 + B0.T), Mx], [Mx.T, 0.5 * (B1 + B1.T)]])
-        idx = np.r_[0:3, 9:12]
-        Hx = M.T @ Hy @ M + Ju.T @ H_psi @ Ju
-        Hx = Hx.at[np.ix_(idx, idx)].add(Hd)
+        Hx = map_hessian(em, gy, Hy, jr_inv_apply, so3_end_data)
         gx = M.T @ gy
         on = 1 if d.on is None else d.on
         if not mixed:
             return on * e, on * gx, on * Hx
-        # ∂g/∂h: A(s) = h⁻² Â(s/h) with Â a function of (Δ, hω₀, h²ω̇₀, hm, h²n),
-        # so E = h⁻³ Ê(D_h y) and ∂g_y/∂h = ((p − 3) g_y + H_y (p y)) / h with
-        # p the powers of h (0, 1, 2, 1, 2 per block).
-        p = jnp.repeat(jnp.asarray([0.0, 1, 2, 1, 2], h.dtype), 3)
-        Gh = M.T @ ((p - 3) * gy + Hy @ (p * y)) / h
-        if iso:
-            # A = ω̇ does not depend on J and E is linear in it (as the cubic's).
-            A, lin = jax.linearize(lambda t: self._accel(t, h, metric)[0], y)
-            D = jax.vmap(lin, out_axes=-1)(jnp.eye(15, dtype=h.dtype))  # (q, 3, 15)
-            wq = h * jnp.asarray(self.w, h.dtype)
-            GJ = jnp.einsum("q,qai,qb->iab", wq, D, A)
-            GJ = (GJ + jnp.swapaxes(GJ, 1, 2)).reshape(15, 9)
-        else:
-            GJ = jax.jacfwd(lambda JJ: jax.grad(self._energy_y)(y, h, JJ, iso))(J)
-            GJ = GJ.reshape(15, 9)
-        return on * e, on * gx, on * Hx, on * Gh, on * (M.T @ GJ)
+        Gh, Gw = mixed_terms(self, y, gy, Hy, M, h, metric, (0, 1, 2, 1, 2))
+        return on * e, on * gx, on * Hx, on * Gh, on * Gw
 
     has_mixed_terms = staticmethod(SO3HermiteScheme.has_mixed_terms)
 
@@ -316,11 +245,6 @@ class SO3QuinticScheme:
         delta = so3_log(jnp.swapaxes(R[:-1], -1, -2) @ R[1:])
         m1, n1 = so3_end_data(delta, w[1:], a[1:])
         return quintic_coeffs(jnp.zeros_like(delta), w[:-1], a[:-1], delta, m1, n1, h)
-
-
-def _psi(u):
-    # Ψ(Δ, ω₁, ω̇₁) = (m, n), flattened (9,) → (6,).
-    return jnp.concatenate(so3_end_data(u[:3], u[3:6], u[6:]))
 
 
 def _node_times(kf, m):
