@@ -20,6 +20,14 @@ if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
     ).strip()
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] += " --xla_backend_optimization_level=0"
+# And without XLA's two while-loop optimisations (hoisting loop-invariant code,
+# pruning loop state): at level 0 they take about a third of XLA's time on
+# se3jax's solver loops, and they only move or drop computations, never change
+# them. BENCHMARKS.md, "Compile time: where it goes".
+if "xla_disable_hlo_passes" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] += (
+        " --xla_disable_hlo_passes=while-loop-invariant-code-motion,simplify-while-loops"
+    )
 
 # A persistent XLA compilation cache shared by every process of a test run:
 # the README's command runs one pytest per file, and several files (and the

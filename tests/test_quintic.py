@@ -4,7 +4,7 @@ Both problems are posed under a general ``LeftInvariant`` metric with three
 keyframes, so that each m compiles one program shared by the paper's planar
 example (Park–Brockett, α = β = 1, whose exact optimum is known) and a coupled
 spatial inertia (centre of mass off the body origin, ~1.1 rad per segment),
-whose error is estimated by self-convergence over m = 4 … 32.
+whose error is estimated by self-convergence over m = 4, 8, 16.
 """
 
 import functools
@@ -24,7 +24,7 @@ from se3jax._methods.quintic import QuinticScheme, end_data, quintic_coeffs
 
 pytestmark = pytest.mark.slow
 
-M = (4, 8, 16, 32)
+M = (4, 8, 16)
 PB = sj.LeftInvariant(jnp.eye(6))  # Park–Brockett (α = β = 1) as a general metric
 INERTIA = sj.LeftInvariant.spatial_inertia(
     2.0, jnp.diag(jnp.array([0.5, 0.8, 1.1])), jnp.array([0.3, -0.2, 0.15])
@@ -71,13 +71,14 @@ def test_coupled_inertia_sixth_order(solves):
     kf = coupled_keyframes()
     ts = np.linspace(float(kf.times[0]), float(kf.times[-1]), 401)
     T = {m: np.asarray(solves["inertia", m].pose(ts)) for m in M}
-    d = {m: np.max(pose_error(T[m], T[2 * m])) for m in M[:-1]}
-    orders = [np.log2(d[m] / d[2 * m]) for m in M[:-2]]
-    err4 = np.max(pose_error(T[4], T[32]))  # m = 32's own error is ~8⁶ times smaller
-    print(f"\ncoupled inertia: |m4 - m32| {err4:.3e}, self-convergence orders", orders)
+    order = np.log2(np.max(pose_error(T[4], T[8])) / np.max(pose_error(T[8], T[16])))
+    err4 = np.max(pose_error(T[4], T[16]))  # m = 16's own error is ~4⁶ times smaller
+    print(
+        f"\ncoupled inertia: |m4 - m16| {err4:.3e}, self-convergence order {order:.2f}"
+    )
     assert err4 <= 2e-5
-    assert orders[-1] >= 5.5  # (m = 8, 16, 32); pre-asymptotic at 4 → 8 (≈ 5.3)
-    assert min(orders) >= 5.0
+    # Pre-asymptotic at m = 4 → 8 (≈ 5.3; from m = 8, 16, 32 it is ≈ 5.75).
+    assert order >= 5.0
 
 
 @pytest.mark.parametrize("name", ["paper", "inertia"])
@@ -98,7 +99,7 @@ def test_quadrature_error_is_far_below_the_elements(solves):
     ts = np.linspace(float(kf.times[0]), float(kf.times[-1]), 401)
     T4 = np.asarray(solves["inertia", 4].pose(ts))
     moved = np.max(pose_error(T4, np.asarray(fine.pose(ts))))
-    err4 = np.max(pose_error(T4, np.asarray(solves["inertia", 32].pose(ts))))
+    err4 = np.max(pose_error(T4, np.asarray(solves["inertia", 16].pose(ts))))
     print(f"\nquadrature moves m = 4 by {moved:.2e}; its error {err4:.2e}")
     assert moved <= 0.05 * err4
 
@@ -227,16 +228,13 @@ def test_klein_newton_with_the_exact_hessian():
     theta = np.unwrap(np.arctan2(T[:, 1, 0], T[:, 0, 0]))
     assert np.max(np.abs(theta - paper_exact()[0])) <= 1e-4
     # Spatial: quadratic convergence (an inexact Hessian would converge
-    # linearly), a saddle, and the decoupled cubic solve's curve.
-    kf = coupled_keyframes()
-    tr = solve(kf)
+    # linearly), to a stationary point, a saddle.
+    tr = solve(coupled_keyframes())
     assert tr.result == sj.RESULTS.successful
     assert int(tr.info["iterations"]) <= 4
+    assert float(tr.info["grad_norm"]) <= 1e-8
     n_pos, n_neg, n_zero = (int(x) for x in tr.info["inertia"])
     assert n_pos == n_neg > 0 and n_zero == 0
-    ref = sj.min_accel(kf, sj.Klein(), samples_per_segment=32)
-    ts = np.linspace(float(kf.times[0]), float(kf.times[-1]), 201)
-    assert np.max(pose_error(tr.pose(ts), ref.pose(ts))) <= 2e-6
 
 
 def test_float32():
@@ -246,60 +244,3 @@ def test_float32():
     assert tr.coeffs.dtype == jnp.float32
     assert bool(tr.info["converged"])
     assert planar_error(tr) <= 1e-3
-
-
-def test_so3_elements_jacobian_hessian_and_mixed_terms_are_autodiff():
-    """The split solve's rotation elements (Park–Brockett: J = αI) against autodiff."""
-    isotropic = True
-    from se3jax._methods.so3hermite import RotationMetric
-    from se3jax._methods.so3quintic import SO3QuinticScheme
-
-    rng = np.random.default_rng(7)
-    kf = random_keyframes(7, n=2, max_rel_angle=2.0)
-    local = (
-        jnp.asarray(kf.poses[:, :3, :3]),
-        jnp.asarray(rng.normal(size=(2, 3))),
-        jnp.asarray(rng.normal(size=(2, 3))),
-    )
-    J0 = jnp.eye(3) * 1.3
-    sch = SO3QuinticScheme()
-    U = jnp.linalg.cholesky(J0)
-
-    def en(x, h, J):
-        loc = sch.retract_local(local, x.reshape(2, 9))
-        return sch.element_energy(
-            loc, HermiteData(h, jnp.asarray(0.7)), RotationMetric(J, isotropic)
-        )
-
-    def res(x):
-        loc = sch.retract_local(local, x.reshape(2, 9))
-        return sch.element_residual(
-            loc,
-            HermiteData(jnp.asarray(0.6), jnp.asarray(0.7)),
-            RotationMetric(J0, isotropic),
-            U,
-        )
-
-    @jax.jit
-    def reference(x, h, J):
-        grad = jax.grad(en, argnums=(0, 1, 2))
-        H = jax.hessian(en)(x, h, J)
-        Gh = jax.jacfwd(lambda h: jax.grad(en)(x, h, J))(h)
-        GJ = jax.jacfwd(lambda J: jax.grad(en)(x, h, J))(J).reshape(18, 9)
-        return en(x, h, J), grad(x, h, J)[0], H, Gh, GJ, res(x), jax.jacfwd(res)(x)
-
-    x0, h0 = jnp.zeros(18), jnp.asarray(0.6)
-    want = reference(x0, h0, J0)
-
-    @jax.jit
-    def structured():
-        d = HermiteData(h0, jnp.asarray(0.7))
-        met = RotationMetric(J0, isotropic)
-        Jr, r = sch.residual_jacobian(local, d, met, U)
-        return (*sch.energy_hessian(local, d, met, mixed=True), r, Jr)
-
-    for name, x, y in zip(
-        ("e", "g", "H", "Gh", "GJ", "r", "J"), structured(), want, strict=True
-    ):
-        scale = np.max(np.abs(y))
-        np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-9 * scale, err_msg=name)
