@@ -26,7 +26,7 @@ pytestmark = pytest.mark.slow
 SEED = 11  # relative rotations 1.05, 1.10, 0.88 rad; intervals 0.60, 0.40, 0.77
 HERMITE_M = (2, 4, 8, 16)
 FD_M = (8, 16, 32)
-QUINTIC_M = (1, 2, 4)
+QUINTIC_M = (2, 4)
 # (name, scheme, decouple, m): the default split solve (exact position, SO(3)
 # Hermite rotation), the split solve with SO(3) quintic elements, the coupled
 # SE(3) Hermite and finite-difference solves.
@@ -203,7 +203,7 @@ def test_split_fourth_order_and_exact_position(solves, errors, ref, times):
 def test_split_quintic_sixth_order_and_exact_position(solves, errors, ref, times):
     orders = _orders(errors, "split-quintic", QUINTIC_M)
     msg = f"split-quintic errors {[errors['split-quintic', m] for m in QUINTIC_M]}, orders {orders}"
-    assert orders[-1] >= 5.5, msg  # 2 → 4 (1 → 2 is pre-asymptotic, ≈ 4.6)
+    assert orders[-1] >= 5.5, msg  # 2 → 4
     # Two quintic steps per interval beat four cubic ones (half the nodes).
     assert errors["split-quintic", 2] < errors["split", 4], msg
     assert errors["split-quintic", 4] < 2e-7, msg

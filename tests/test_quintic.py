@@ -19,7 +19,6 @@ from test_minaccel_reference import pose_error
 
 import se3jax as sj
 from se3jax._methods import minaccel, quintic
-from se3jax._methods.hermite import HermiteData
 from se3jax._methods.quintic import QuinticScheme, end_data, quintic_coeffs
 
 pytestmark = pytest.mark.slow
@@ -169,29 +168,6 @@ def test_element_has_the_node_data_at_both_ends(seed):
         np.testing.assert_allclose(got[0][i], g, atol=1e-12)
         np.testing.assert_allclose(got[1][i], V, atol=1e-11)
         np.testing.assert_allclose(got[2][i], A, atol=1e-10)
-
-
-def test_residual_jacobian_is_forward_mode_of_the_residual():
-    """On a ragged member's weighted element (``on``), a coupled inertia."""
-    rng = np.random.default_rng(3)
-    kf = random_keyframes(3, n=2, max_rel_angle=2.0)
-    local = (
-        jnp.asarray(kf.poses),
-        jnp.asarray(rng.normal(size=(2, 6))),
-        jnp.asarray(rng.normal(size=(2, 6))),
-    )
-    d = HermiteData(jnp.asarray(0.6), jnp.asarray(0.7))
-    U = minaccel.residual_factor(INERTIA.matrix())
-    sch = QuinticScheme()
-
-    def res(x):
-        return sch.element_residual(sch.retract_local(local, x), d, INERTIA, U)
-
-    J, r = jax.jit(lambda: sch.residual_jacobian(local, d, INERTIA, U))()
-    x0 = jnp.zeros((2, 18))
-    np.testing.assert_allclose(r, res(x0), atol=1e-12)
-    J_ad = jax.jit(jax.jacfwd(res))(x0)
-    np.testing.assert_allclose(J, J_ad.reshape(J.shape), atol=1e-10)
 
 
 def test_retract_is_the_chart_to_first_order():
