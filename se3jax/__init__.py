@@ -2,7 +2,7 @@
 
 Both methods of Žefran & Kumar, "Two methods for interpolating rigid body
 motions": the bi-invariant exponential-map spline and minimum-acceleration
-motions under a left-invariant metric. Poses are ``(..., 4, 4)`` matrices,
+motions under a left-invariant metric, and minimum-jerk motions. Poses are ``(..., 4, 4)`` matrices,
 twists are body twists ordered ``(ω, v)``.
 """
 
@@ -10,6 +10,7 @@ from se3jax import lie
 from se3jax._methods.expmap import expmap_spline
 from se3jax._methods.geodesic import geodesic_path
 from se3jax._methods.minaccel import min_accel
+from se3jax._methods.minjerk import min_jerk
 from se3jax._model.keyframes import Keyframes
 from se3jax._model.metrics import (
     Klein,
@@ -42,6 +43,7 @@ __all__ = [
     "geodesic_path",
     "lie",
     "min_accel",
+    "min_jerk",
     "stack",
     "unstack",
 ]

@@ -23,6 +23,7 @@ from se3jax._methods.expmap import local_chart_spline
 from se3jax._methods.fd import FDScheme
 from se3jax._methods.hermite import HermiteScheme
 from se3jax._methods.quintic import QuinticScheme
+from se3jax._methods.septic import SepticScheme
 from se3jax._model.keyframes import Keyframes
 from se3jax._model.metrics import Klein, LeftInvariant, Metric, ParkBrockett
 from se3jax._model.trajectory import Trajectory
@@ -47,6 +48,8 @@ __all__ = ["SOLVERS", "min_accel"]
 SOLVERS = ("gauss-newton", "newton", "lbfgs", "jaxopt-lm")
 MINIMISERS = ("gauss-newton", "lbfgs", "jaxopt-lm")
 _SCHEMES = {"hermite": HermiteScheme, "quintic": QuinticScheme, "fd": FDScheme}
+# Every discretisation the solve runs, by name: min_accel's and min_jerk's.
+_ALL_SCHEMES = {**_SCHEMES, "septic": SepticScheme}
 _BANDED = {"gauss-newton": GaussNewton, "newton": Newton}
 _DEFAULT_ITERS = {"gauss-newton": 50, "newton": 50, "lbfgs": 2000, "jaxopt-lm": 200}
 
@@ -87,29 +90,33 @@ def _abs_metric(metric: Metric) -> Metric:
     return LeftInvariant((Q * jnp.abs(lam)) @ Q.T)
 
 
-def _chart_energy(warm: Trajectory, W) -> Float[Array, ""]:
-    """``∫ ⟨ξ̈, W ξ̈⟩ dt`` over the pieces of an exp-map spline, ξ each piece's chart.
+def _chart_energy(warm: Trajectory, W, order: int = 2) -> Float[Array, ""]:
+    """``∫ ⟨ξ̈, W ξ̈⟩ dt`` (``order`` 2) or ``∫ ⟨ξ⃛, W ξ⃛⟩ dt`` (3) over an exp-map spline's pieces.
 
-    Exact (ξ̈ is linear on a piece). At each piece's start ``ξ̈`` is the body
-    twist rate (``V̇ = Φ(ξ)ξ̈ + DΦ(ξ)[ξ̇]ξ̇`` at ξ = 0), for Klein the covariant
-    acceleration, and between keyframes it is of the same size: a positive
-    scale of the energy for the stopping test, without an energy evaluation.
+    ξ is each piece's chart, a cubic: exact. At each piece's start ``ξ̈`` is
+    the body twist rate (``V̇ = Φ(ξ)ξ̈ + DΦ(ξ)[ξ̇]ξ̇`` at ξ = 0), for Klein the
+    covariant acceleration, and between keyframes it is of the same size (ξ⃛
+    likewise for the jerk): a positive scale of the energy for the stopping
+    test, without an energy evaluation.
     """
     c, h = warm.coeffs, jnp.diff(warm.knots)
-    a0 = 2 * c[:, 2]
-    a1 = a0 + 6 * c[:, 3] * h[:, None]
 
     def q(x, y):
         return jnp.einsum("ki,ij,kj->k", x, W, y)
 
-    per_piece = h * (q(a0, a0) + q(a0, a1) + q(a1, a1)) / 3
+    if order == 3:
+        per_piece = h * q(6 * c[:, 3], 6 * c[:, 3])
+    else:
+        a0 = 2 * c[:, 2]
+        a1 = a0 + 6 * c[:, 3] * h[:, None]
+        per_piece = h * (q(a0, a0) + q(a0, a1) + q(a1, a1)) / 3
     if warm.num_pieces is not None:
         per_piece = jnp.where(jnp.arange(h.shape[0]) < warm.num_pieces, per_piece, 0)
     return jnp.sum(per_piece)
 
 
-def _rounding_energy(kf, metric: Metric, t_nodes):
-    """Energy of a rounding-level covariant acceleration: a floor for the stopping test.
+def _rounding_energy(kf, metric: Metric, t_nodes, order: int = 2):
+    """Energy of a rounding-level covariant acceleration (or jerk): a floor for the stopping test.
 
     A body at rest away from the origin (identical poses, zero twists) has an
     energy that is pure rounding, and so is its decrement: the relative test
@@ -117,7 +124,8 @@ def _rounding_energy(kf, metric: Metric, t_nodes):
     converged=False.
     Acceleration scales ``10 eps (1/h² + |ω|/h)`` and ``10 eps (|p|/h² + |v|/h)``
     (h the shortest step, |p| the largest keyframe position, |ω|, |v| the end
-    twists): unit-consistent, and far below any motion that is not rounding.
+    twists): unit-consistent, and far below any motion that is not rounding;
+    for the jerk (``order`` 3) once more divided by h.
     """
     eps = jnp.finfo(kf.dtype).eps
     h = jnp.min(jnp.diff(t_nodes))
@@ -127,18 +135,24 @@ def _rounding_energy(kf, metric: Metric, t_nodes):
     v = jnp.max(jnp.stack([x[3:] for x in tw])) if tw else 0.0
     one = jnp.ones(3, kf.dtype)
     a = 10 * eps * jnp.concatenate([(1 / h + w) / h * one, (P / h + v) / h * one])
+    a = a / h ** (order - 2)
     return (kf.times[-1] - kf.times[0]) * _abs_metric(metric).inner(a, a)
 
 
-def _check_metric(metric: Metric, solver: str, decoupled: bool) -> None:
+def check_metric(metric: Metric, solver: str, decoupled: bool, fn="min_accel") -> None:
+    """Refuse a minimising solver for an indefinite metric (unless decoupled)."""
     indefinite = isinstance(metric, Klein) or metric.definite is False
     if solver in MINIMISERS and indefinite and not decoupled:
+        hint = (
+            ", or for the Klein form the decoupled solve (decouple=None or True, "
+            "scheme='hermite')"
+            if fn == "min_accel"
+            else ""
+        )
         raise ValueError(
-            f"min_accel: solver={solver!r} minimises the energy, but the {type(metric).__name__} "
+            f"{fn}: solver={solver!r} minimises the energy, but the {type(metric).__name__} "
             "form is indefinite: its critical curves are saddles, not minima. Use "
-            "solver='newton', which finds stationary points (∇J = 0), or for "
-            "the Klein form the decoupled solve (decouple=None or True, "
-            "scheme='hermite')."
+            f"solver='newton', which finds stationary points (∇J = 0){hint}."
         )
 
 
@@ -209,7 +223,10 @@ def _solve_impl(
 ):
     # ``status``: the input checks' status, merged into the result inside this
     # program (an eager call then compiles and dispatches nothing else).
-    scheme = _SCHEMES[scheme_name]()
+    scheme = _ALL_SCHEMES[scheme_name]()
+    order = getattr(
+        scheme, "order", 2
+    )  # the energy's derivative: 2 acceleration, 3 jerk
     # numpy (static): the implicit-derivative rule must not close over tracers.
     key_idx = np.arange(kf.n) * m
     nn = scheme.num_nodes(node_times(kf.times, m))
@@ -235,13 +252,13 @@ def _solve_impl(
         # the order of a sum, hence the 32 eps floor (the polishing step at
         # convergence restores full accuracy).
         fi = jnp.finfo(dtype)
-        floor = _rounding_energy(kf, metric, t_nodes)
+        floor = _rounding_energy(kf, metric, t_nodes, order)
         if metric.definite is True or (
             solver in MINIMISERS and not isinstance(metric, Klein)
         ):
             S = None  # |W| = W: the loop's first evaluation is S
         else:
-            S = _chart_energy(warm, _abs_metric(metric).matrix().astype(dtype))
+            S = _chart_energy(warm, _abs_metric(metric).matrix().astype(dtype), order)
 
         def threshold(E0):
             scale = E0 if S is None else S
@@ -332,6 +349,63 @@ def jitted_solve(top_level: bool = False):
         ),
         compiler_options=compiler_options() if top_level else None,
     )
+
+
+def check_problem(fn: str, kf, metric, scheme: str, schemes: tuple) -> Metric:
+    """Trace-time checks of the problem's structure; the metric (default Park–Brockett).
+
+    Raises:
+        ValueError: kf not one ``Keyframes`` set, an unknown scheme, or a
+            metric that is not a se3jax metric.
+    """
+    if not isinstance(kf, Keyframes):
+        raise ValueError(f"{fn}: kf must be a Keyframes, got {type(kf).__name__}")
+    if kf.poses.ndim != 3:
+        raise ValueError(
+            f"{fn}: kf must be one keyframe set (poses (n, 4, 4)); got poses "
+            f"{kf.poses.shape} — use jax.vmap(se3jax.{fn}) for a batch"
+        )
+    if metric is None:
+        metric = ParkBrockett()
+    if scheme not in schemes:
+        raise ValueError(f"{fn}: scheme must be one of {schemes}, got {scheme!r}")
+    if not isinstance(metric, Metric):
+        raise ValueError(
+            f"{fn}: metric must be a se3jax metric (ParkBrockett, Klein, "
+            f"LeftInvariant), got {type(metric).__name__}"
+        )
+    return metric
+
+
+def _count(x) -> bool:
+    return not isinstance(x, bool) and isinstance(x, int | np.integer) and x >= 1
+
+
+def check_controls(fn, scheme_cls, kf, solver, samples, max_iters, batch_chunk, tol):
+    """``(m, max_iters, batch_chunk, tol)`` checked, defaults filled, tol as an array.
+
+    Raises:
+        ValueError: samples_per_segment, max_iters or batch_chunk not an
+            integer ≥ 1, tol not a finite number ≥ 0.
+    """
+    m = scheme_cls.default_samples if samples is None else samples
+    if not _count(m):
+        raise ValueError(
+            f"{fn}: samples_per_segment must be an integer ≥ 1, got {samples!r}"
+        )
+    if max_iters is None:
+        max_iters = _DEFAULT_ITERS[solver]
+    if not _count(max_iters):
+        raise ValueError(f"{fn}: max_iters must be an integer ≥ 1, got {max_iters!r}")
+    if batch_chunk is not None and not _count(batch_chunk):
+        raise ValueError(
+            f"{fn}: batch_chunk must be an integer ≥ 1 or None, got {batch_chunk!r}"
+        )
+    tol = default_tol(kf.dtype) if tol is None else tol
+    if is_concrete(tol) and not (np.ndim(tol) == 0 and np.isfinite(tol) and tol >= 0):
+        raise ValueError(f"{fn}: tol must be a finite number ≥ 0, got {tol!r}")
+    batch_chunk = None if batch_chunk is None else int(batch_chunk)
+    return int(m), int(max_iters), batch_chunk, as_array(tol, kf.dtype)
 
 
 def min_accel(
@@ -460,24 +534,14 @@ def min_accel(
             metric, or (``checks="raise"``, concrete input) bad keyframes or
             metric values, naming the argument, index and fault.
     """
-    if not isinstance(kf, Keyframes):
-        raise ValueError(f"min_accel: kf must be a Keyframes, got {type(kf).__name__}")
-    if kf.poses.ndim != 3:
-        raise ValueError(
-            "min_accel: kf must be one keyframe set (poses (n, 4, 4)); got poses "
-            f"{kf.poses.shape} — use jax.vmap(se3jax.min_accel) for a batch"
-        )
-    if metric is None:
-        metric = ParkBrockett()
-    if scheme not in _SCHEMES:
-        raise ValueError(
-            f"min_accel: scheme must be one of {tuple(_SCHEMES)}, got {scheme!r}"
-        )
-    if not isinstance(metric, Metric):
-        raise ValueError(
-            f"min_accel: metric must be a se3jax metric (ParkBrockett, Klein, "
-            f"LeftInvariant), got {type(metric).__name__}"
-        )
+    metric = check_problem("min_accel", kf, metric, scheme, tuple(_SCHEMES))
+    for name in ("twist_rate_start", "twist_rate_end"):
+        if getattr(kf, name) is not None:
+            raise ValueError(
+                f"min_accel: kf.{name} is given, but a minimum-acceleration motion "
+                "has no prescribed twist rates (its end conditions are the twists); "
+                "twist rates are boundary data of se3jax.min_jerk"
+            )
     # (Structure only: eval_shape runs no device computation.)
     splits = jax.eval_shape(metric.product_parts) is not None and scheme != "fd"
     dual = isinstance(metric, Klein) and scheme == "hermite"
@@ -496,40 +560,17 @@ def min_accel(
         solver = "newton" if indefinite else "gauss-newton"
     if solver not in SOLVERS:
         raise ValueError(f"min_accel: solver must be one of {SOLVERS}, got {solver!r}")
-    _check_metric(metric, solver, dual)
-    m = (
-        _SCHEMES[scheme].default_samples
-        if samples_per_segment is None
-        else samples_per_segment
+    check_metric(metric, solver, dual)
+    m, max_iters, batch_chunk, tol = check_controls(
+        "min_accel",
+        _SCHEMES[scheme],
+        kf,
+        solver,
+        samples_per_segment,
+        max_iters,
+        batch_chunk,
+        tol,
     )
-    if isinstance(m, bool) or not isinstance(m, int | np.integer) or m < 1:
-        raise ValueError(
-            f"min_accel: samples_per_segment must be an integer ≥ 1, got {samples_per_segment!r}"
-        )
-    m = int(m)
-    if max_iters is None:
-        max_iters = _DEFAULT_ITERS[solver]
-    if (
-        isinstance(max_iters, bool)
-        or not isinstance(max_iters, int | np.integer)
-        or max_iters < 1
-    ):
-        raise ValueError(
-            f"min_accel: max_iters must be an integer ≥ 1, got {max_iters!r}"
-        )
-    max_iters = int(max_iters)
-    if batch_chunk is not None and (
-        isinstance(batch_chunk, bool)
-        or not isinstance(batch_chunk, int | np.integer)
-        or batch_chunk < 1
-    ):
-        raise ValueError(
-            f"min_accel: batch_chunk must be an integer ≥ 1 or None, got {batch_chunk!r}"
-        )
-    tol = default_tol(kf.dtype) if tol is None else tol
-    if is_concrete(tol) and not (np.ndim(tol) == 0 and np.isfinite(tol) and tol >= 0):
-        raise ValueError(f"min_accel: tol must be a finite number ≥ 0, got {tol!r}")
-    tol = as_array(tol, kf.dtype)
     kf, metric, status = guard(
         "min_accel",
         kf,
@@ -554,7 +595,7 @@ def min_accel(
         solver=solver,
         history_len=history_length(max_iters),
         certify=bool(certify),
-        batch_chunk=None if batch_chunk is None else int(batch_chunk),
+        batch_chunk=batch_chunk,
         status=status,
         minimum=not (isinstance(metric, Klein) or metric.definite is False),
         **kw,

@@ -86,8 +86,32 @@ class RotationMetric(eqx.Module):
         if self.isotropic:
             return wdot
         J = self.J.astype(w.dtype)
-        X = cross(w, jnp.einsum("ij,...j->...i", J, w))
-        return wdot + jnp.linalg.solve(J, X.reshape(-1, 3).T).T.reshape(X.shape)
+        return wdot + self._solve(cross(w, jnp.einsum("ij,...j->...i", J, w)))
+
+    def _solve(self, X):
+        # J⁻¹X over the last axis, one factorisation for all points.
+        J = self.J.astype(X.dtype)
+        return jnp.linalg.solve(J, X.reshape(-1, 3).T).T.reshape(X.shape)
+
+    def covariant_jerk(self, w: _V3, wdot: _V3, wddot: _V3) -> _V3:
+        """``∇_ω A = Ȧ + ∇̃(ω, A)``, ``∇̃(X, Y) = ½(X × Y + J⁻¹(X × JY + Y × JX))``.
+
+        ``Ȧ = ω̈ + J⁻¹(ω̇ × Jω + ω × Jω̇)``; for isotropic J, ``ω̈ + ½ ω × ω̇``.
+        """
+        if self.isotropic:
+            return wddot + 0.5 * cross(w, wdot)
+        J = self.J.astype(w.dtype)
+
+        def Jx(x):
+            return jnp.einsum("ij,...j->...i", J, x)
+
+        A = self.covariant_accel(w, wdot)
+        S = (
+            cross(wdot, Jx(w))
+            + cross(w, Jx(wdot))
+            + 0.5 * (cross(w, Jx(A)) + cross(A, Jx(w)))
+        )
+        return wddot + 0.5 * cross(w, A) + self._solve(S)
 
 
 def _rate(xi, dxi, ddxi):

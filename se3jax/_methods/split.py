@@ -1,4 +1,4 @@
-"""Minimum-acceleration motions under a product metric, solved split.
+"""Minimum-acceleration and minimum-jerk motions under a product metric, solved split.
 
 Under ``W = blockdiag(J, βI)`` (``ParkBrockett``: J = αI) the covariant
 acceleration is ``(ω̇ + J⁻¹(ω × Jω), Rᵀp̈)`` and the energy
@@ -17,11 +17,17 @@ So the optimum is
   for J = αI of α), discretised by :mod:`se3jax._methods.so3hermite` and solved by
   the same solvers, stopping test and implicit derivative as the SE(3)
   problem.
+
+Likewise for the jerk (``J = (∇_ω A_ω, Rᵀp⃛)``): the position is the
+Euclidean minimum-jerk spline of the keyframe positions (C⁴ quintic pieces,
+:func:`position_jerk_spline`) and the rotation a cubic-in-jerk Riemannian
+spline on SO(3) (:mod:`se3jax._methods.so3septic`).
 """
 
 from __future__ import annotations
 
 import functools
+from math import comb
 
 import jax
 import jax.numpy as jnp
@@ -29,20 +35,39 @@ import numpy as np
 
 from se3jax._linalg.operator import BandedOperator
 from se3jax._methods.expmap import hermite_acc, hermite_coeffs, spline_slopes
+from se3jax._methods.hermite import gauss_legendre
+from se3jax._methods.quintic import quintic_coeffs
 from se3jax._methods.so3hermite import RotationMetric, SO3HermiteScheme
 from se3jax._methods.so3quintic import SO3QuinticScheme
+from se3jax._methods.so3septic import SO3SepticScheme
 from se3jax._model.ragged import num_valid
 from se3jax._model.trajectory import Trajectory
 from se3jax._model.validate import with_status
-from se3jax._solver.descent import Newton, Problem, iterative_solve
-from se3jax._solver.implicit import element_terms, implicit_solution
+from se3jax._solver.descent import (
+    Newton,
+    Problem,
+    iterative_solve,
+    newton_linearize,
+)
+from se3jax._solver.implicit import element_terms, implicit_solution, structured
 from se3jax._util.chunks import in_chunks
 from se3jax._util.compile import compiler_options
 
-__all__ = ["jitted_split", "position_spline", "rotation_problem", "rotation_run"]
+__all__ = [
+    "jitted_split",
+    "position_jerk_spline",
+    "position_spline",
+    "rotation_problem",
+    "rotation_run",
+]
 
-# The rotation's elements for each of min_accel's schemes that split.
-ROTATION_SCHEMES = {"hermite": SO3HermiteScheme, "quintic": SO3QuinticScheme}
+# The rotation's elements for each scheme that splits (min_accel's hermite and
+# quintic, min_jerk's septic).
+ROTATION_SCHEMES = {
+    "hermite": SO3HermiteScheme,
+    "quintic": SO3QuinticScheme,
+    "septic": SO3SepticScheme,
+}
 
 
 def position_spline(kf):
@@ -75,31 +100,101 @@ def position_spline(kf):
     return c, e
 
 
+def position_jerk_spline(kf):
+    """The Euclidean minimum-jerk spline of the keyframe positions, and ``∫|p⃛|² dt``.
+
+    The minimiser of ``∫|p⃛|²`` through the keyframe positions is piecewise
+    quintic and C⁴; it is the minimiser over C² piecewise quintics with a
+    slope and an acceleration per keyframe, whose energy (``p⃛`` of degree 2
+    per interval, three-point Gauss–Legendre: exact) is a linear least
+    squares problem in them, solved densely. At an end with a prescribed
+    twist ``ṗ = R v``, with a prescribed twist rate too ``p̈ = R(v̇ + ω × v)``;
+    a free end has the natural condition (``p⁗ = 0``, ``p⃛ = 0``). A ragged
+    member's end data sit at its last valid keyframe; padded data are zero.
+
+    Args:
+        kf: one keyframe set (poses ``(n, 4, 4)``); a twist rate only where
+            the twist at that end is given.
+
+    Returns:
+        ``(c, E)``: ``(n-1, 6, 3)`` coefficients of each interval's quintic in
+        ``s = t − t_k``, and the (unweighted) energy ``∫ |p⃛|² dt``.
+    """
+    p = kf.poses[:, :3, 3]
+    n, dt = kf.n, kf.dtype
+    h = jnp.diff(kf.times)
+    nv = kf.n if kf.valid is None else num_valid(kf)
+    on = jnp.arange(n - 1) < nv - 1
+    free = jnp.broadcast_to((jnp.arange(n) < nv)[:, None, None], (n, 2, 3))
+    u0 = jnp.zeros((n, 2, 3), dt)
+    ends = (
+        (0, kf.twist_start, kf.twist_rate_start),
+        (nv - 1, kf.twist_end, kf.twist_rate_end),
+    )
+    for k, tw, rate in ends:
+        if tw is None:
+            continue
+        R = kf.poses[k, :3, :3]
+        u0 = u0.at[k, 0].set(R @ tw[3:])
+        free = free.at[k, 0].set(False)
+        if rate is not None:
+            u0 = u0.at[k, 1].set(R @ (rate[3:] + jnp.cross(tw[:3], tw[3:])))
+            free = free.at[k, 1].set(False)
+    x, w = gauss_legendre(3)
+    s = h[:, None] * jnp.asarray(x, dt)  # (n-1, q)
+    sw = jnp.sqrt(h[:, None] * jnp.asarray(w, dt)) * on[:, None]
+
+    def coeffs(u):
+        return quintic_coeffs(
+            p[:-1], u[:-1, 0], u[:-1, 1], p[1:], u[1:, 0], u[1:, 1], h
+        )
+
+    def residual(u):  # √(w h) p⃛ at the points: affine in u
+        c = coeffs(u)
+        jerk = 6 * c[:, None, 3] + s[..., None] * (
+            24 * c[:, None, 4] + 60 * s[..., None] * c[:, None, 5]
+        )
+        return (sw[..., None] * jerk).reshape(-1)
+
+    r0 = residual(u0)
+    L = jax.jacfwd(lambda z: residual(u0 + z.reshape(n, 2, 3)))(
+        jnp.zeros(6 * n, dt)
+    )  # (3q(n-1), 6n), constant
+    f = free.reshape(-1)
+    # The fixed entries' rows and columns replaced by the identity's (z = 0 there).
+    H = jnp.where(f[:, None] & f[None, :], L.T @ L, 0) + jnp.diag(jnp.where(f, 0, 1))
+    z = jnp.linalg.solve(H, jnp.where(f, -(L.T @ r0), 0))
+    u = u0 + z.reshape(n, 2, 3)
+    r = residual(u)
+    return coeffs(u), jnp.sum(r * r)
+
+
 def _subdivide(c, h, m: int):
-    """Coefficients of each interval's cubic re-centred on its m sub-steps: ``(E·m, 4, 3)``."""
+    """Coefficients of each interval's polynomial re-centred on its m sub-steps: ``(E·m, D, 3)``.
+
+    ``c``: ``(n-1, D, 3)``; Taylor shifts to the sub-step starts.
+    """
     s = h[:, None] * (jnp.arange(m, dtype=h.dtype) / m)  # (n-1, m) sub-step starts
     s = s[..., None]
-    c0, c1, c2, c3 = (c[:, None, k] for k in range(4))
-    out = jnp.stack(
-        [
-            c0 + s * (c1 + s * (c2 + s * c3)),
-            c1 + s * (2 * c2 + 3 * s * c3),
-            c2 + 3 * s * c3,
-            jnp.broadcast_to(c3, s.shape[:-1] + c3.shape[-1:]),
-        ],
-        -2,
-    )  # (n-1, m, 4, 3)
-    return out.reshape(-1, 4, 3)
+    D = c.shape[1]
+    out = []
+    for j in range(D):  # c'_j = Σ_{k ≥ j} C(k, j) c_k s^{k−j}, by Horner
+        acc = jnp.zeros_like(c[:, None, 0] * s)
+        for k in range(D - 1, j - 1, -1):
+            acc = acc * s + comb(k, j) * c[:, None, k]
+        out.append(acc)
+    return jnp.stack(out, -2).reshape(-1, D, 3)
 
 
-def _rounding_energy(kf, metric: RotationMetric, t_nodes):
+def _rounding_energy(kf, metric: RotationMetric, t_nodes, order: int = 2):
     # The rotation's analogue of _minaccel._rounding_energy: the energy of a
-    # rounding-level acceleration 10 eps (1/h + |ω|)/h, a floor for the test.
+    # rounding-level acceleration 10 eps (1/h + |ω|)/h (a jerk: once more
+    # over h), a floor for the test.
     eps = jnp.finfo(kf.dtype).eps
     h = jnp.min(jnp.diff(t_nodes))
     tw = [jnp.abs(x[:3]) for x in (kf.twist_start, kf.twist_end) if x is not None]
     w = jnp.max(jnp.stack(tw)) if tw else 0.0
-    a = 10 * eps * (1 / h + w) / h * jnp.ones(3, kf.dtype)
+    a = 10 * eps * (1 / h + w) / h ** (order - 1) * jnp.ones(3, kf.dtype)
     J = metric.J.astype(kf.dtype)
     scale = jnp.abs(jnp.linalg.eigvalsh(0.5 * (J + J.T)))
     return (kf.times[-1] - kf.times[0]) * jnp.sum(scale * a * a)
@@ -151,15 +246,17 @@ def rotation_run(
     U = jnp.linalg.cholesky(rmetric.J.astype(dtype)) if solver in MINIMISERS else None
     p = rotation_problem(kf, rmetric, m, U, scheme_name)
     fi = jnp.finfo(dtype)
-    floor = _rounding_energy(kf, rmetric, t_nodes)
+    floor = _rounding_energy(kf, rmetric, t_nodes, getattr(scheme, "order", 2))
 
     def threshold(E0):
         return (tol * tol + 32 * fi.eps) * (E0 + fi.tiny) + floor
 
     def exact(state):
-        terms = element_terms(
-            rotation_problem(kf, rmetric, m, None, scheme_name), state
-        )
+        pe = rotation_problem(kf, rmetric, m, None, scheme_name)
+        if not structured(scheme, rmetric):
+            operator = newton_linearize(pe, state, nn).operator
+            return operator, operator
+        terms = element_terms(pe, state)
         return terms, BandedOperator.from_elements(terms.H, scheme.width, p.mask)
 
     if keep_linearisation:
@@ -226,7 +323,8 @@ def _solve_split_impl(
     info = dict(info)
     rot_energy = solution_energy(problem, kf, rmetric, state, info["energy"])
 
-    cpos, epos = position_spline(kf)
+    jerk = getattr(scheme, "order", 2) == 3
+    cpos, epos = position_jerk_spline(kf) if jerk else position_spline(kf)
     epos = beta.astype(kf.dtype) * epos
     # The translation is exact: its share of the energy is the same at every
     # iterate, so the histories stay comparable with the total.
@@ -244,9 +342,8 @@ def _solve_split_impl(
     coeffs = jnp.concatenate([rc, jnp.zeros_like(rc)], -1)
     positions = _subdivide(cpos, jnp.diff(kf.times), m)
     pieces = None if kf.valid is None else (num_valid(kf) - 1) * m
-    traj = Trajectory(
-        t_nodes, bases, coeffs, info, "min_accel-split", pieces, positions
-    )
+    method = "min_jerk-split" if jerk else "min_accel-split"
+    traj = Trajectory(t_nodes, bases, coeffs, info, method, pieces, positions)
     return traj if status is None else with_status(traj, status, minimum=minimum)
 
 

@@ -61,7 +61,7 @@ def _floating(x, name: str) -> Array:
 
 
 class Keyframes(eqx.Module):
-    """A keyframe set: n poses at n strictly increasing times, optional end twists.
+    """A keyframe set: n poses at n strictly increasing times, optional end twists and rates.
 
     A pytree: a ``Keyframes`` whose arrays carry a leading batch axis goes
     straight into ``jax.vmap(se3jax.expmap_spline)`` (and every other solver).
@@ -78,6 +78,14 @@ class Keyframes(eqx.Module):
             keyframes past the valid ones are padding, the end twist applies at
             the last valid keyframe, and solvers and trajectories ignore the
             rest.
+        twist_rate_start: ``(6,)`` body twist rate V̇ at ``times[0]``, or None
+            (keyword only). Boundary data of :func:`se3jax.min_jerk` (with
+            both end twists and rates zero, a rest-to-rest motion); where it
+            is not given the natural condition holds. Functions whose
+            motions have no prescribed rates (``min_accel``,
+            ``expmap_spline``) refuse keyframes that carry them.
+        twist_rate_end: ``(6,)`` body twist rate at ``times[-1]`` (at the last
+            valid keyframe of a ragged member), or None.
         project: replace every rotation block by the nearest rotation (its
             polar factor; the block's determinant must be positive, and the
             bottom row must still be ``[0, 0, 0, 1]`` within tolerance: it is
@@ -102,6 +110,8 @@ class Keyframes(eqx.Module):
     twist_start: Float[Array, "*batch 6"] | None = None
     twist_end: Float[Array, "*batch 6"] | None = None
     valid: Bool[Array, "*batch n"] | None = None
+    twist_rate_start: Float[Array, "*batch 6"] | None = None
+    twist_rate_end: Float[Array, "*batch 6"] | None = None
 
     def __init__(
         self,
@@ -111,6 +121,8 @@ class Keyframes(eqx.Module):
         twist_end: ArrayLike | None = None,
         valid: ArrayLike | None = None,
         *,
+        twist_rate_start: ArrayLike | None = None,
+        twist_rate_end: ArrayLike | None = None,
         project: bool = False,
         checks: str = "raise",
     ):
@@ -141,13 +153,19 @@ class Keyframes(eqx.Module):
         self.poses = poses
         self.times = times.astype(dtype)
         batch = poses.shape[:-3]
-        for name, tw in (("twist_start", twist_start), ("twist_end", twist_end)):
+        for name, tw in (
+            ("twist_start", twist_start),
+            ("twist_end", twist_end),
+            ("twist_rate_start", twist_rate_start),
+            ("twist_rate_end", twist_rate_end),
+        ):
             if tw is not None:
                 tw = _floating(tw, name)
                 if tw.shape != (*batch, 6):
+                    what = "twist rate" if "rate" in name else "twist"
                     raise ValueError(
-                        f"Keyframes: {name} must have shape {(*batch, 6)} (a body twist "
-                        f"(ω, v)), got {tw.shape}"
+                        f"Keyframes: {name} must have shape {(*batch, 6)} (a body "
+                        f"{what} (ω, v)), got {tw.shape}"
                     )
                 tw = tw.astype(dtype)
             setattr(self, name, tw)

@@ -6,9 +6,13 @@ twist V gives the covariant acceleration, in body coordinates,
 
     A = ∇_V V = V̇ − W⁻¹ ad_Vᵀ W V,
 
-and the paper's energy is ``∫ ⟨A, A⟩_W dt``. For Park–Brockett
-``W = diag(αI, βI)`` this is ``(ω̇, v̇ + ω × v) = (ω̇, Rᵀp̈)``; for the Klein form
-``[[0, I], [I, 0]]`` (bi-invariant) it is V̇.
+and the paper's energy is ``∫ ⟨A, A⟩_W dt``. The covariant jerk (the
+minimum-jerk energy's integrand) is ``J = ∇_V A = Ȧ + ∇̃(V, A)``, with
+``∇̃(X, Y) = ½([X, Y] − W⁻¹(ad_Xᵀ W Y + ad_Yᵀ W X))`` the connection on
+left-invariant fields. For Park–Brockett
+``W = diag(αI, βI)`` this is ``(ω̇, v̇ + ω × v) = (ω̇, Rᵀp̈)`` and
+``J = (ω̈ + ½ ω × ω̇, Rᵀp⃛)``; for the Klein form ``[[0, I], [I, 0]]``
+(bi-invariant) ``A = V̇`` and ``J = V̈ + ½ [V, V̇]``.
 
 Metrics are equinox Modules (pytrees): their parameters can be traced, batched
 and differentiated.
@@ -88,6 +92,53 @@ class Metric(eqx.Module):
         Y = jnp.linalg.solve(W, X.reshape(-1, 6).T).T.reshape(X.shape)
         return Vdot - Y
 
+    def _solve(self, X: Array) -> Array:
+        # W⁻¹X over the last axis, one factorisation for all points.
+        W = self.matrix().astype(X.dtype)
+        return jnp.linalg.solve(W, X.reshape(-1, 6).T).T.reshape(X.shape)
+
+    def connection(self, X: _Twist, Y: _Twist) -> _Twist:
+        """``∇̃(X, Y) = ½([X, Y] − W⁻¹(ad_Xᵀ W Y + ad_Yᵀ W X))`` (body coordinates).
+
+        The Levi-Civita connection of W on left-invariant fields: along a
+        curve with body twist V, a field with body coordinates Y has
+        ``∇_V Y = Ẏ + ∇̃(V, Y)``. Broadcasts over leading axes.
+        """
+        X, Y = jnp.asarray(X), jnp.asarray(Y)
+        W = self.matrix().astype(X.dtype)
+        WX = jnp.einsum("ij,...j->...i", W, X)
+        WY = jnp.einsum("ij,...j->...i", W, Y)
+        S = self._solve(_ad_transpose(X, WY) + _ad_transpose(Y, WX))
+        return 0.5 * (_ad(X, Y) - S)
+
+    def covariant_jerk(self, V: _Twist, Vdot: _Twist, Vddot: _Twist) -> _Twist:
+        """Covariant jerk ``J = ∇_V A = Ȧ + ∇̃(V, A)``, ``A`` the covariant acceleration.
+
+        ``Ȧ = V̈ − W⁻¹(ad_V̇ᵀ W V + ad_Vᵀ W V̇)``. Affine in V̈ with identity
+        coefficient, as the acceleration is in V̇.
+
+        Args:
+            V, Vdot, Vddot: body twist and its first two time derivatives,
+                ``(..., 6)`` each.
+
+        Returns:
+            ``(..., 6)``.
+        """
+        V, Vdot, Vddot = jnp.asarray(V), jnp.asarray(Vdot), jnp.asarray(Vddot)
+        W = self.matrix().astype(V.dtype)
+        WV = jnp.einsum("ij,...j->...i", W, V)
+        WVd = jnp.einsum("ij,...j->...i", W, Vdot)
+        A = self.covariant_accel(V, Vdot)
+        Adot = Vddot - self._solve(_ad_transpose(Vdot, WV) + _ad_transpose(V, WVd))
+        return Adot + self.connection(V, A)
+
+
+def _ad(X: Array, Y: Array) -> Array:
+    # [X, Y] = ad_X Y = (ω_X × ω_Y, ω_X × v_Y + v_X × ω_Y).
+    wx, vx = X[..., :3], X[..., 3:]
+    wy, vy = Y[..., :3], Y[..., 3:]
+    return jnp.concatenate([_cross(wx, wy), _cross(wx, vy) + _cross(vx, wy)], -1)
+
 
 def _ad_transpose(V: Array, X: Array) -> Array:
     # ad_Vᵀ X with ad_V = [[ω̂, 0], [v̂, ω̂]] and ω̂ᵀ = −ω̂:
@@ -154,6 +205,28 @@ class ParkBrockett(Metric):
         w, v = V[..., :3], V[..., 3:]
         return jnp.concatenate([Vdot[..., :3], Vdot[..., 3:] + _cross(w, v)], -1)
 
+    def connection(self, X: _Twist, Y: _Twist) -> _Twist:
+        # ½[X, Y] on the rotations, ω_X × v_Y on the translations (α, β cancel).
+        X, Y = jnp.asarray(X), jnp.asarray(Y)
+        return jnp.concatenate(
+            [0.5 * _cross(X[..., :3], Y[..., :3]), _cross(X[..., :3], Y[..., 3:])], -1
+        )
+
+    def covariant_jerk(self, V: _Twist, Vdot: _Twist, Vddot: _Twist) -> _Twist:
+        # (ω̈ + ½ ω × ω̇, v̈ + ω̇ × v + 2 ω × v̇ + ω × (ω × v)) = (…, Rᵀp⃛).
+        V, Vdot, Vddot = jnp.asarray(V), jnp.asarray(Vdot), jnp.asarray(Vddot)
+        w, v, wd, vd = V[..., :3], V[..., 3:], Vdot[..., :3], Vdot[..., 3:]
+        return jnp.concatenate(
+            [
+                Vddot[..., :3] + 0.5 * _cross(w, wd),
+                Vddot[..., 3:]
+                + _cross(wd, v)
+                + 2 * _cross(w, vd)
+                + _cross(w, _cross(w, v)),
+            ],
+            -1,
+        )
+
 
 class Klein(Metric):
     """The Klein form ``W = [[0, I], [I, 0]]``: bi-invariant and indefinite.
@@ -181,6 +254,12 @@ class Klein(Metric):
     def covariant_accel(self, V: _Twist, Vdot: _Twist) -> _Twist:
         # ad_Vᵀ W V = 0 for the bi-invariant form.
         return jnp.asarray(Vdot)
+
+    def connection(self, X: _Twist, Y: _Twist) -> _Twist:
+        return 0.5 * _ad(jnp.asarray(X), jnp.asarray(Y))
+
+    def covariant_jerk(self, V: _Twist, Vdot: _Twist, Vddot: _Twist) -> _Twist:
+        return jnp.asarray(Vddot) + 0.5 * _ad(jnp.asarray(V), jnp.asarray(Vdot))
 
 
 class LeftInvariant(Metric):

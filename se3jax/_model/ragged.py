@@ -53,7 +53,8 @@ def stack(kfs: Sequence[Keyframes], pad_to: int | None = None) -> Keyframes:
     Args:
         kfs: B single keyframe sets (poses ``(n_b, 4, 4)``), any lengths ≥ 2,
             times and twists of their own. Either every set has a
-            ``twist_start`` or none has (likewise ``twist_end``): a batch is
+            ``twist_start`` or none has (likewise ``twist_end`` and the twist
+            rates): a batch is
             one pytree structure.
         pad_to: common length N (default the longest set); must be at least
             every n_b. A fixed N lets batches of varying content share one
@@ -115,6 +116,8 @@ def stack(kfs: Sequence[Keyframes], pad_to: int | None = None) -> Keyframes:
         _twist_field(kfs, "twist_start", dtype, xp),
         _twist_field(kfs, "twist_end", dtype, xp),
         valid=jnp.asarray(valid),
+        twist_rate_start=_twist_field(kfs, "twist_rate_start", dtype, xp),
+        twist_rate_end=_twist_field(kfs, "twist_rate_end", dtype, xp),
     )
 
 
@@ -138,6 +141,8 @@ def unstack(kf: Keyframes) -> list[Keyframes]:
                 kf.times[b, :n],
                 pick(kf.twist_start),
                 pick(kf.twist_end),
+                twist_rate_start=pick(kf.twist_rate_start),
+                twist_rate_end=pick(kf.twist_rate_end),
             )
         )
     return out

@@ -2,20 +2,22 @@
 
 Every method in se3jax returns its curve in one representation: knots
 ``τ_0 < … < τ_K``, and on each piece ``[τ_k, τ_{k+1}]`` a base pose ``G_k`` and
-a cubic ``ξ_k(s) = c₀ + c₁ s + c₂ s² + c₃ s³`` in ℝ⁶ (exp-map coordinates), so
+a polynomial ``ξ_k(s) = c₀ + c₁ s + … + c_{D−1} s^{D−1}`` in ℝ⁶ (exp-map
+coordinates: cubic for the splines and the cubic elements, degree 5 and 7
+for the quintic and the minimum-jerk elements), so
 that ``γ(t) = G_k exp(ξ_k(t − τ_k))``. The exp-map spline in the global chart
 has one base ``A₁`` and ``c₀ = ξ_i``; the local chart, the piecewise geodesic
 and the Hermite minimum-acceleration elements have ``G_k`` the pose at τ_k and
 ``c₀ = 0``.
 
 A trajectory from a decoupled solve (a product metric, :mod:`se3jax._methods.split`)
-carries its world position separately: ``positions`` holds a cubic in ℝ³ per
-piece, the bases have zero translation and ξ zero translational part, and
+carries its world position separately: ``positions`` holds a polynomial in
+ℝ³ per piece (cubic, or quintic for minimum jerk), the bases have zero translation and ξ zero translational part, and
 the pose is ``(G_k exp(ξ_k) rotation, p_k(t − τ_k))``.
 
 Derivatives are exact: the body twist is ``V = Φ(ξ) ξ̇`` and its rate
-``V̇ = Φ(ξ) ξ̈ + DΦ(ξ)[ξ̇] ξ̇``, the directional derivative taken by forward-mode
-autodiff through the closed-form Φ.
+``V̇ = Φ(ξ) ξ̈ + DΦ(ξ)[ξ̇] ξ̇`` (and V̈ the same once more), the directional
+derivatives taken by forward-mode autodiff through the closed-form Φ.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from se3jax._model.metrics import Metric
 from se3jax._solver.results import RESULTS, Statistics, result_item
 from se3jax._util.checks import is_concrete
 from se3jax._util.compile import entry_jit
-from se3jax.lie.phi import cross, dexp_apply, twist_and_rate
+from se3jax.lie.phi import cross, dexp_apply, twist_and_rate, twist_rate_jerk
 from se3jax.lie.se3 import exp
 
 __all__ = ["Trajectory"]
@@ -42,7 +44,7 @@ class Trajectory(eqx.Module):
         knots: ``(K+1,)`` (K1 = K + 1) increasing piece boundaries (keyframe times or finer).
         bases: ``(K, 4, 4)`` base pose of each piece.
         coeffs: ``(K, D, 6)`` polynomial coefficients ``c₀..c_{D−1}`` of each
-            piece (D = 4: cubic; 6: the quintic scheme's).
+            piece (D = 4: cubic; 6: the quintic scheme's; 8: min_jerk's).
         info: a dict of diagnostics (arrays): ``result`` (the code of
             :attr:`result`) for every method, and the solver's statistics
             (``iterations``, ``converged``, ...) for iterative ones;
@@ -52,8 +54,8 @@ class Trajectory(eqx.Module):
             all K. Set for members of a ragged batch (:func:`se3jax.stack`): the
             pieces past it are padding, never evaluated, and ``t1`` is
             ``knots[num_pieces]``.
-        positions: ``(K, 4, 3)`` cubic coefficients of the world position on
-            each piece, or None (the position is that of ``G_k exp(ξ_k)``).
+        positions: ``(K, D', 3)`` polynomial coefficients of the world
+            position on each piece (cubic; quintic for min_jerk), or None (the position is that of ``G_k exp(ξ_k)``).
 
     Outside ``[t0, t1]`` the end pieces' polynomials are extrapolated.
     """
@@ -64,7 +66,7 @@ class Trajectory(eqx.Module):
     info: dict = eqx.field(default_factory=dict)
     method: str = eqx.field(static=True, default="")
     num_pieces: Int[Array, ""] | None = None
-    positions: Float[Array, "K 4 3"] | None = None
+    positions: Float[Array, "K Dp 3"] | None = None
 
     def _last_piece(self):
         if self.num_pieces is None:
@@ -84,12 +86,12 @@ class Trajectory(eqx.Module):
         )
         return k, t - self.knots[k]
 
-    def _coords(self, t: ArrayLike):
-        """ξ, ξ̇, ξ̈ at t, the piece index, and the world position's p, ṗ, p̈ (or None)."""
+    def _coords(self, t: ArrayLike, order: int = 2):
+        """The piece index at t, ξ and its derivatives to ``order``, and the position's (or None)."""
         k, s = self._locate(t)
-        xi, dxi, ddxi = _poly(self.coeffs[k], s)
-        pos = None if self.positions is None else _poly(self.positions[k], s)
-        return k, xi, dxi, ddxi, pos
+        xi = _poly(self.coeffs[k], s, order)
+        pos = None if self.positions is None else _poly(self.positions[k], s, order)
+        return (k, *xi, pos)
 
     def _curve(self) -> Trajectory:
         # The curve alone (no diagnostics): what the jitted evaluations take.
@@ -119,6 +121,20 @@ class Trajectory(eqx.Module):
         """``(twist(t), twist_rate(t))`` sharing one evaluation of Φ."""
         return _twist_and_rate(self._curve(), jnp.asarray(t, self.knots.dtype))
 
+    def twist_rates(self, t: ArrayLike):
+        """``(V, V̇, V̈)`` at t: the body twist and its first two rates, ``(*t.shape, 6)`` each."""
+        return _twist_rates(self._curve(), jnp.asarray(t, self.knots.dtype))
+
+    def jerk_energy(
+        self, metric: Metric, points_per_piece: int = 16
+    ) -> Float[Array, ""]:
+        """``∫ ⟨J, J⟩_W dt`` over ``[knots[0], knots[-1]]``, J the covariant jerk.
+
+        As :meth:`energy`, with :meth:`se3jax.Metric.covariant_jerk` for the
+        acceleration.
+        """
+        return self._integrate(metric, points_per_piece, jerk=True)
+
     def energy(self, metric: Metric, points_per_piece: int = 16) -> Float[Array, ""]:
         """``∫ ⟨A, A⟩_W dt`` over ``[knots[0], knots[-1]]``, A the covariant acceleration.
 
@@ -133,14 +149,19 @@ class Trajectory(eqx.Module):
         Returns:
             scalar energy (may be negative for the indefinite Klein form).
         """
+        return self._integrate(metric, points_per_piece, jerk=False)
+
+    def _integrate(self, metric: Metric, points_per_piece: int, jerk: bool):
         x, w = np.polynomial.legendre.leggauss(points_per_piece)
         dt = self.knots.dtype
         x, w = jnp.asarray(x, dt), jnp.asarray(w, dt)
         a, b = self.knots[:-1, None], self.knots[1:, None]
         h = b - a
         t = a + 0.5 * h * (x + 1)  # (K, q)
-        V, Vd = self.twist_and_rate(t)
-        A = metric.covariant_accel(V, Vd)
+        if jerk:
+            A = metric.covariant_jerk(*self.twist_rates(t))
+        else:
+            A = metric.covariant_accel(*self.twist_and_rate(t))
         density = metric.inner(A, A)
         if self.num_pieces is not None:  # padding pieces evaluate piece K-1's cubic
             density = jnp.where(
@@ -195,20 +216,19 @@ _COMPARE_ALL_MAX = 1 << 16  # knots x times below which _locate compares all
 
 # One compiled program per evaluation (and shape) when called eagerly, instead
 # of a dispatch per operation.
-def _poly(c, s):
-    # Value, first and second derivative of Σ cⱼ sʲ (c: (..., d+1, k)), by Horner.
+def _poly(c, s, order: int = 2):
+    # Σ cⱼ sʲ (c: (..., D, k)) and its derivatives up to ``order``, by Horner.
     s = s[..., None]
-    n = c.shape[-2]
-    x = c[..., n - 1, :]
-    dx = (n - 1) * c[..., n - 1, :]
-    ddx = (n - 1) * (n - 2) * c[..., n - 1, :]
-    for j in range(n - 2, -1, -1):
-        x = c[..., j, :] + s * x
-        if j >= 1:
-            dx = j * c[..., j, :] + s * dx
-        if j >= 2:
-            ddx = j * (j - 1) * c[..., j, :] + s * ddx
-    return x, dx, ddx
+    out = []
+    for _ in range(order + 1):
+        n = c.shape[-2]
+        v = c[..., n - 1, :]
+        for j in range(n - 2, -1, -1):
+            v = c[..., j, :] + s * v
+        out.append(v)
+        # The derivative's coefficients (of a constant: zero).
+        c = c[..., 1:, :] * jnp.arange(1, n, dtype=c.dtype)[:, None] if n > 1 else 0 * c
+    return tuple(out)
 
 
 def _body(R, x):
@@ -233,6 +253,26 @@ def _twist(traj: Trajectory, t):
         return V
     R = (traj.bases[k] @ exp(xi))[..., :3, :3]
     return jnp.concatenate([V[..., :3], _body(R, pos[1])], -1)
+
+
+@entry_jit
+def _twist_rates(traj: Trajectory, t):
+    k, xi, dxi, ddxi, dddxi, pos = traj._coords(t, 3)
+    V, Vd, Vdd = twist_rate_jerk(xi, dxi, ddxi, dddxi)
+    if pos is None:
+        return V, Vd, Vdd
+    # d/dt(Rᵀx) = Rᵀẋ − ω × Rᵀx: v = Rᵀṗ, v̇ = Rᵀp̈ − ω × v,
+    # v̈ = Rᵀp⃛ − ω × Rᵀp̈ − ω̇ × v − ω × v̇.
+    R = (traj.bases[k] @ exp(xi))[..., :3, :3]
+    w, wd = V[..., :3], Vd[..., :3]
+    v, a = _body(R, pos[1]), _body(R, pos[2])
+    vd = a - cross(w, v)
+    vdd = _body(R, pos[3]) - cross(w, a) - cross(wd, v) - cross(w, vd)
+    return (
+        jnp.concatenate([w, v], -1),
+        jnp.concatenate([wd, vd], -1),
+        jnp.concatenate([Vdd[..., :3], vdd], -1),
+    )
 
 
 @entry_jit

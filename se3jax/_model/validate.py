@@ -55,6 +55,8 @@ _KF_KINDS = (
 _SET_KINDS = (
     ("twist_start", "not finite (nan or inf)"),
     ("twist_end", "not finite (nan or inf)"),
+    ("twist_rate_start", "not finite (nan or inf)"),
+    ("twist_rate_end", "not finite (nan or inf)"),
     ("metric", "W is not finite (nan or inf)"),
     ("metric", "W is not symmetric"),
     ("metric", "W is singular"),
@@ -62,6 +64,7 @@ _SET_KINDS = (
     ("chart", "keyframes rotate by π or more from the first: use chart='local'"),
 )
 _KINDS = _KF_KINDS + _SET_KINDS
+_TWIST_FIELDS = ("twist_start", "twist_end", "twist_rate_start", "twist_rate_end")
 GLOBAL_CHART = 1 << (len(_KINDS) - 1)
 
 
@@ -126,7 +129,7 @@ def _kf_flags(xp, poses, times, tol):
 
 def _twist_flags(xp, kf):
     out = []
-    for tw in (kf.twist_start, kf.twist_end):
+    for tw in (getattr(kf, name) for name in _TWIST_FIELDS):
         if tw is None:
             out.append(xp.zeros((), dtype=bool))
         else:
@@ -206,7 +209,7 @@ def keyframe_messages(kf) -> list[str]:
             what += f" (got {float(times[idx])})"
         n_more = int(f.sum()) - 1
         msgs.append(f"{at}: {what}" + (f" (and {n_more} more)" if n_more else ""))
-    for (name, what), f in zip(_SET_KINDS[:2], tw, strict=True):
+    for (name, what), f in zip(_SET_KINDS[: len(_TWIST_FIELDS)], tw, strict=True):
         if np.any(f):
             msgs.append(f"{name}: {what}")
     return msgs
@@ -220,7 +223,7 @@ def metric_messages(metric, need_spd: bool, dtype, solver=None) -> list[str]:
     for k, f in enumerate(flags):
         if not bool(f):
             continue
-        what = _SET_KINDS[2 + k][1]
+        what = _SET_KINDS[len(_TWIST_FIELDS) + k][1]
         if k == 1:
             W = np.asarray(metric.matrix())
             what += f" (max |W − Wᵀ| = {np.max(np.abs(W - W.T)):.3g})"
@@ -312,7 +315,7 @@ def _placeholder(kf, metric):
     kf0 = eqx.tree_at(
         lambda k: (k.poses, k.times), kf, (eye, jnp.arange(kf.n, dtype=dt))
     )
-    for name in ("twist_start", "twist_end"):
+    for name in _TWIST_FIELDS:
         if getattr(kf, name) is not None:
             kf0 = eqx.tree_at(
                 lambda k, name=name: getattr(k, name),

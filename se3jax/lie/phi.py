@@ -15,13 +15,25 @@ Jacobian ``[[J_r, 0], [Q_r, J_r]]``.
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from se3jax.lie import taylor as tl
 
-__all__ = ["cross", "dexp_apply", "dexp_inv_apply", "rotate", "so3_exp_apply"]
+__all__ = [
+    "cross",
+    "dexp_apply",
+    "dexp_inv_apply",
+    "dexp_series",
+    "jr_series",
+    "rotate",
+    "so3_exp_apply",
+    "twist_and_rate",
+    "twist_rate_jerk",
+]
 
 _V3 = Float[Array, "*b 3"]
 _V6 = Float[Array, "*b 6"]
@@ -130,3 +142,97 @@ def twist_and_rate(
     """
     V, dV = jax.jvp(lambda z: dexp_apply(z, dxi), (xi,), (dxi,))
     return V, dexp_apply(xi, ddxi) + dV
+
+
+def _leibniz(op, a, b):
+    # The derivatives of op(a(s), b(s)) for a bilinear op: Σ C(k, i) op(a_i, b_{k−i}).
+    return [
+        sum(math.comb(k, i) * op(a[i], b[k - i]) for i in range(k + 1))
+        for k in range(len(b))
+    ]
+
+
+def jr_series(w: list, x: list) -> list:
+    """``J_r(w(s)) x(s)`` and its derivatives along a curve (Taylor mode, by hand).
+
+    ``J_r(w) x = x − F₂(θ²) w × x + F₃(θ²) w × (w × x)`` (the SO(3) right
+    Jacobian, Φ's rotation block), differentiated by the Leibniz rule; the
+    scalar coefficients' derivatives from ``F_n' = (n F_{n+2} − F_{n+1})/2``
+    (one evaluation of the family). Smaller programs than nested ``jax.jvp``,
+    which repeats the lower orders at every level.
+
+    Args:
+        w, x: lists ``[w, w', …, w⁽ᴷ⁾]`` and ``[x, …, x⁽ᴷ⁾]`` of ``(..., 3)``,
+            K ≤ 2 (w's last entry is unused at K: only ``w⁽ᴷ⁻¹⁾`` enters
+            through θ²'s derivatives and ``w⁽ᴷ⁾`` through w × x).
+
+    Returns:
+        ``[y, y', …, y⁽ᴷ⁾]`` for ``y = J_r(w) x``.
+    """
+    K = len(x) - 1
+    if K > 2 or len(w) != K + 1:
+        raise ValueError(
+            f"jr_series: K = len(x) - 1 must be ≤ 2 with len(w) = K + 1, got {len(w)}, {len(x)}"
+        )
+
+    def dot(a, b):
+        return jnp.sum(a * b, -1, keepdims=True)
+
+    u = [dot(w[0], w[0]), 2 * dot(w[0], w[1]) if K else None]
+    if K == 2:
+        u.append(2 * (dot(w[1], w[1]) + dot(w[0], w[2])))
+    F = tl.family_upto(7)(u[0][..., 0])[..., None, :]  # F_1 … F_7, 1-based F[n - 1]
+
+    def series(n):  # F_n(θ²(s)) and its derivatives
+        f = [F[..., n - 1]]
+        if K >= 1:
+            d1 = (n * F[..., n + 1] - F[..., n]) / 2
+            f.append(d1 * u[1])
+        if K == 2:
+            d2 = (
+                n * (n + 2) * F[..., n + 3]
+                - (2 * n + 1) * F[..., n + 2]
+                + F[..., n + 1]
+            ) / 4
+            f.append(d2 * u[1] * u[1] + d1 * u[2])
+        return f
+
+    def mul(a, b):
+        return a * b
+
+    wx = _leibniz(cross, w, x)
+    wwx = _leibniz(cross, w, wx)
+    f2, f3 = _leibniz(mul, series(2), wx), _leibniz(mul, series(3), wwx)
+    return [x[k] - f2[k] + f3[k] for k in range(K + 1)]
+
+
+def dexp_series(xi: list, eta: list) -> list:
+    """``Φ(ξ(s)) η(s)`` and its derivatives along a curve, lists as :func:`jr_series`.
+
+    SE(3) is SO(3) over the dual numbers: ``Φ(ξ)η = (J_r(ω)a, J_r(ω)u +
+    DJ_r(ω)[v]a)`` for ``ξ = (ω, v)``, ``η = (a, u)``, so the translational
+    rows are one forward-mode derivative of :func:`jr_series` along the
+    translational parts.
+    """
+    rot = [x[..., :3] for x in xi], [x[..., :3] for x in eta]
+    trans = [x[..., 3:] for x in xi], [x[..., 3:] for x in eta]
+    y, dy = jax.jvp(jr_series, rot, trans)
+    return [jnp.concatenate([a, b], -1) for a, b in zip(y, dy, strict=True)]
+
+
+def twist_rate_jerk(
+    xi: _V6, dxi: _V6, ddxi: _V6, dddxi: _V6
+) -> tuple[Float[Array, "*b 6"], Float[Array, "*b 6"], Float[Array, "*b 6"]]:
+    """Body twist V, its rate V̇ and second rate V̈ from exp-map coordinates.
+
+    ``V = Φ(ξ)ξ̇`` differentiated twice along the curve (:func:`dexp_series`).
+
+    Args:
+        xi, dxi, ddxi, dddxi: ξ and its first three time derivatives,
+            ``(..., 6)`` each.
+
+    Returns:
+        ``(V, V̇, V̈)``, ``(..., 6)`` each.
+    """
+    V, Vd, Vdd = dexp_series([xi, dxi, ddxi], [dxi, ddxi, dddxi])
+    return V, Vd, Vdd
