@@ -280,7 +280,14 @@ def _solve_impl(
     if dual:  # the Klein form, from the rotation's cubic (se3jax._methods.dual)
 
         def run(kf, metric, controls):
-            return klein_run(kf, controls, m=m, solver=solver, history_len=history_len)
+            return klein_run(
+                kf,
+                controls,
+                m=m,
+                solver=solver,
+                history_len=history_len,
+                scheme_name=scheme_name,
+            )
 
     if batch_chunk is not None:
         run = in_chunks(run, batch_chunk)
@@ -301,7 +308,7 @@ def _solve_impl(
             traj.bases,
             traj.coeffs,
             traj.info,
-            "min_accel-split",
+            traj.method.split("-")[0] + "-split",
             traj.num_pieces,
         )
     return traj if status is None else with_status(traj, status, minimum=minimum)

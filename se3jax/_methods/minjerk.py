@@ -91,7 +91,11 @@ def min_jerk(
             only at an end whose twist is given (the position's end
             acceleration ``R(v̇ + ω × v)`` is then known). Default ``None``:
             split wherever it can; ``False`` solves the coupled SE(3)
-            problem.
+            problem. Under the Klein form (bi-invariant) the split is the
+            rotation's minimum-jerk curve under the bi-invariant metric (the
+            Park–Brockett rotation) and one banded linear solve with its
+            Hessian for the translation (:mod:`se3jax._methods.dual`): the
+            same discrete stationary curve as the coupled Newton solve.
         max_iters, tol, certify, checks, batch_chunk, throw: as for
             :func:`se3jax.min_accel` (the tolerance's energy scale for Newton on
             a metric that may be indefinite is the exp-map spline's
@@ -127,20 +131,22 @@ def min_jerk(
         kf.twist_rate_end is None or kf.twist_end is not None
     )
     splits = jax.eval_shape(metric.product_parts) is not None and rates_ok
+    dual = isinstance(metric, Klein)
     if decouple is None:
-        decouple = splits
-    elif decouple and not splits:
+        decouple = splits or dual
+    elif decouple and not (splits or dual):
         raise ValueError(
             "min_jerk: decouple=True needs a product metric (ParkBrockett or "
-            "LeftInvariant.product(J, beta)) and a twist rate only at an end whose "
-            f"twist is given; got {type(metric).__name__}"
+            "LeftInvariant.product(J, beta)) with a twist rate only at an end whose "
+            f"twist is given, or the Klein form; got {type(metric).__name__}"
         )
+    dual = dual and bool(decouple)
     indefinite = isinstance(metric, Klein) or metric.definite is False
     if solver is None:
         solver = "newton" if indefinite else "gauss-newton"
     if solver not in SOLVERS:
         raise ValueError(f"min_jerk: solver must be one of {SOLVERS}, got {solver!r}")
-    check_metric(metric, solver, False, "min_jerk")
+    check_metric(metric, solver, dual, "min_jerk")
     m, max_iters, batch_chunk, tol = check_controls(
         "min_jerk",
         _SCHEMES[scheme],
@@ -156,13 +162,13 @@ def min_jerk(
         kf,
         metric,
         checks=checks,
-        need_spd=solver in MINIMISERS,
+        need_spd=solver in MINIMISERS and not dual,
         solver=solver,
     )
-    if decouple:
+    if decouple and not dual:
         solve, kw = jitted_split(at_top_level()), {}
     else:
-        solve, kw = jitted_solve(at_top_level()), {"dual": False}
+        solve, kw = jitted_solve(at_top_level()), {"dual": dual}
     traj = solve(
         kf,
         metric,

@@ -26,6 +26,7 @@ the twist and rates incremented (the solvers' step also transports them, see
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -197,6 +198,32 @@ class SepticScheme:
         w = jnp.sqrt(d.h * jnp.asarray(self.w, d.h.dtype))
         r = (w[:, None] * r).reshape(-1)
         return r if d.on is None else d.on * r
+
+    def energy_hessian(
+        self, local, d: HermiteData, metric: Metric, mixed: bool = False
+    ):
+        """Energy, gradient and exact Hessian in the node increments x, at x = 0.
+
+        Forward over forward mode through the element (a smaller program than
+        ``jax.hessian``'s reverse pass); no mixed terms (:meth:`has_mixed_terms`).
+
+        Returns:
+            ``(e, g, H)``: ``()``, ``(48,)``, ``(48, 48)``, variables ordered
+            ``(δ_k, dV_k, dV̇_k, dV̈_k, δ_{k+1}, …)``.
+        """
+        if mixed:
+            raise ValueError("SepticScheme.energy_hessian: no mixed terms")
+        plain = HermiteData(d.h)
+
+        def en(x):
+            return self.element_energy(
+                self.retract_local(local, x.reshape(2, 24)), plain, metric
+            )
+
+        x0 = jnp.zeros(48, d.h.dtype)
+        H, g = jax.jacfwd(lambda x: (jax.jacfwd(en)(x),) * 2, has_aux=True)(x0)
+        on = 1 if d.on is None else d.on
+        return on * en(x0), on * g, on * H
 
     @staticmethod
     def has_mixed_terms(metric) -> bool:
