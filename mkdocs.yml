@@ -15,6 +15,7 @@ nav:
   - Methods:
       - Exponential-map spline: expmap.md
       - Minimum acceleration: min_accel.md
+      - Minimum jerk: min_jerk.md
   - Batches, gradients, devices: batching.md
   - Input validation: validation.md
   - Command line and file formats: cli.md

@@ -92,6 +92,11 @@ def loss(p):
     return jnp.sum(sj.min_accel(k).pose(ts)[..., :3, 3] ** 2)
 GRAD = jax.jit(jax.grad(loss))
 GRAD_OPTS = jax.jit(jax.grad(loss), compiler_options=OPTS)
+def jerk_loss(p):  # benchmark_minjerk.py's programs
+    k = sj.Keyframes(p, kf.times, kf.twist_start, kf.twist_end)
+    return jnp.sum(sj.min_jerk(k).pose(ts)[..., :3, 3] ** 2)
+JERK_GRAD_OPTS = jax.jit(jax.grad(jerk_loss), compiler_options=OPTS)
+JERK_VMAP_OPTS = jax.jit(jax.vmap(lambda k: sj.min_jerk(k).pose(ts)), compiler_options=OPTS)
 def call():
     return {code}
 out = []
@@ -104,7 +109,12 @@ print("RESULT", out[0], out[1])
 
 
 def _child(name: str, root: str, xla_flags: str | None = None):
-    code = CHILD.format(tests=os.path.join(HERE, "..", "tests"), code=PROGRAMS[name][2])
+    return child_times(PROGRAMS[name][2], root, name, xla_flags)
+
+
+def child_times(call: str, root: str, name: str = "", xla_flags: str | None = None):
+    """``(first, second)`` call times in s of ``call`` in a fresh process (``CHILD``)."""
+    code = CHILD.format(tests=os.path.join(HERE, "..", "tests"), code=call)
     env = dict(os.environ)
     env.pop("XLA_FLAGS", None)
     if xla_flags:

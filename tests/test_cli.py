@@ -279,6 +279,28 @@ def test_min_accel_matches_library(tmp_path, coupled, scheme):
         assert int(z["set0/iterations"]) >= 1
 
 
+@pytest.mark.slow
+def test_min_jerk_matches_library(tmp_path):
+    sets = _sets()[:1]
+    src = _write_json(tmp_path / "in.json", sets)
+    out = tmp_path / "out.npz"
+    args = ["interpolate", str(src), "-o", str(out), "--method", "min-jerk", "-q"]
+    assert main(args) == 0
+    traj = sj.min_jerk(_keyframes(sets[0]))
+    assert traj.method == "min_jerk-split"
+    with np.load(out) as z:
+        t = z["set0/times"]
+        np.testing.assert_allclose(z["set0/poses"], traj.pose(t), atol=1e-7)
+        np.testing.assert_allclose(z["set0/twists"], traj.twist(t), atol=1e-6)
+        np.testing.assert_allclose(
+            z["set0/jerk_energy"], traj.info["energy"], rtol=1e-6
+        )
+        np.testing.assert_allclose(
+            z["set0/energy"], traj.energy(sj.ParkBrockett()), rtol=1e-8
+        )
+        assert bool(z["set0/converged"])
+
+
 # --- malformed files --------------------------------------------------------------
 
 
@@ -418,8 +440,12 @@ def test_bad_metric_file(tmp_path, capsys):
     [
         (["--method", "spline"], "invalid choice"),
         (["--metric", "klein"], "--metric klein needs --method min-accel"),
-        (["--samples-per-segment", "4"], "--method min-accel only"),
-        (["--coupled"], "--coupled applies to --method min-accel only"),
+        (["--samples-per-segment", "4"], "--method min-accel or min-jerk only"),
+        (["--coupled"], "--coupled applies to --method min-accel or min-jerk only"),
+        (
+            ["--method", "min-jerk", "--scheme", "quintic"],
+            "--scheme applies to --method min-accel only",
+        ),
         (["--scheme", "quintic"], "--scheme applies to --method min-accel only"),
         (["-o", "out.dat"], "must end in .npz, .csv, .tum, .txt or .kitti"),
     ],

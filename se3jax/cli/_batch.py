@@ -55,6 +55,10 @@ def _solvers(
             traj = sj.expmap_spline(kf, chart=chart)
         elif method == "geodesic":
             traj = sj.geodesic_path(kf)
+        elif method == "min-jerk":
+            traj = sj.min_jerk(
+                kf, metric, samples_per_segment=m, certify=False, decouple=decouple
+            )
         else:
             traj = sj.min_accel(
                 kf,
@@ -69,6 +73,8 @@ def _solvers(
             "twists": traj.twist(t),
             "energy": traj.energy(metric),
         }
+        if method == "min-jerk":
+            out["jerk_energy"] = traj.jerk_energy(metric)
         out.update({k: traj.info[k] for k in INFO_KEYS if k in traj.info})
         return out
 
@@ -219,11 +225,12 @@ def solve_sets(
     Args:
         sets: validated keyframe sets.
         sample_times: one ``(K,)`` array of sample times per set (K may differ).
-        method: ``"expmap"``, ``"geodesic"`` or ``"min-accel"``.
+        method: ``"expmap"``, ``"geodesic"``, ``"min-accel"`` or ``"min-jerk"``.
         metric: the se3jax metric (min-accel's W, and the reported energy's).
         chart: exp-map chart.
-        samples_per_segment: min-accel steps per keyframe interval (None: default).
-        decouple: min-accel's ``decouple`` (None: split wherever the metric allows).
+        samples_per_segment: min-accel / min-jerk steps per keyframe interval
+            (None: default).
+        decouple: their ``decouple`` (None: split wherever the metric allows).
         scheme: min-accel's discretisation (``"hermite"``, ``"quintic"``, ``"fd"``).
         batch_size: most sets per vectorised call.
         progress: a progress display to advance, or None.
@@ -284,7 +291,8 @@ def solve_sets(
                         f"{s.label}: --method {method} gave non-finite poses or "
                         "twists (the keyframes may be too far apart to interpolate)"
                     )
-                info = {k: out[k][j].item() for k in ("energy", *INFO_KEYS) if k in out}
+                keys = ("energy", "jerk_energy", *INFO_KEYS)
+                info = {k: out[k][j].item() for k in keys if k in out}
                 results.append(
                     SetResult(s.index, s.name, sample_times[i], poses, twists, info)
                 )

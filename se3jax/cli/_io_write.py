@@ -58,8 +58,9 @@ class SetResult:
         times: ``(K,)`` sample times.
         poses: ``(K, 4, 4)`` poses at those times.
         twists: ``(K, 6)`` body twists ``(ω, v)`` at those times.
-        info: scalars about the solve (``energy``, and for min-accel
-            ``converged``, ``iterations``, ``grad_norm``).
+        info: scalars about the solve (``energy``; ``jerk_energy`` for
+            min-jerk; for min-accel and min-jerk ``converged``,
+            ``iterations``, ``grad_norm``).
     """
 
     index: int

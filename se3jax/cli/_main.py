@@ -48,7 +48,8 @@ from se3jax.cli._io_traj import (
 )
 from se3jax.cli._io_write import atomic_outputs, write_csv, write_npz
 
-METHODS = ("expmap", "geodesic", "min-accel")
+METHODS = ("expmap", "geodesic", "min-accel", "min-jerk")
+SOLVED = ("min-accel", "min-jerk")  # the methods that solve a discretised problem
 METRIC_NAMES = ("park-brockett", "klein")
 CHARTS = ("global", "local")
 SCHEMES = ("hermite", "quintic", "fd")  # min_accel's (se3jax._methods.minaccel)
@@ -137,21 +138,24 @@ def _build_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
         default="expmap",
         help="expmap: exp-map spline (§3, C²); geodesic: Park–Brockett geodesics "
         "between keyframes (rotation at a constant rate, position on straight "
-        "lines; C⁰); min-accel: minimum acceleration (§4). Default: %(default)s",
+        "lines; C⁰); min-accel: minimum acceleration (§4); min-jerk: minimum "
+        "covariant jerk (C³ septic elements; the output also holds the jerk "
+        "energy). Default: %(default)s",
     )
     ip.add_argument(
         "--metric",
         metavar="park-brockett|klein|FILE",
-        help="metric W of min-accel and of the reported energy: park-brockett "
-        "(α = β = 1, default), klein (min-accel only) or a JSON/NPY file with a "
+        help="metric W of min-accel / min-jerk and of the reported energy: "
+        "park-brockett (α = β = 1, default), klein (min-accel / min-jerk only) or "
+        "a JSON/NPY file with a "
         "symmetric positive-definite 6x6 W in (ω, v) order",
     )
     ip.add_argument(
         "--samples-per-segment",
         type=int,
         metavar="M",
-        help="min-accel: steps per keyframe interval (default 4 for hermite, "
-        "2 for quintic, 16 for fd)",
+        help="min-accel / min-jerk: steps per keyframe interval (default 4 for "
+        "hermite, 2 for quintic and min-jerk, 16 for fd)",
     )
     ip.add_argument(
         "--scheme",
@@ -163,7 +167,7 @@ def _build_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
     ip.add_argument(
         "--coupled",
         action="store_true",
-        help="min-accel: solve a product metric (park-brockett, or a FILE W = "
+        help="min-accel / min-jerk: solve a product metric (park-brockett, or a FILE W = "
         "blockdiag(J, βI)) or the Klein form as one coupled SE(3) problem "
         "instead of split into the SO(3) rotation and the exact clamped-spline "
         "position (or, for Klein, one linear solve for the translation)",
@@ -385,10 +389,10 @@ def _check_usage(args: argparse.Namespace, ip: argparse.ArgumentParser) -> _Plan
         ip.error("--times must be finite numbers")
     if args.rate is not None and not (math.isfinite(args.rate) and args.rate > 0):
         ip.error("--rate must be a positive number of samples per second")
-    if args.metric == "klein" and args.method != "min-accel":
+    if args.metric == "klein" and args.method not in SOLVED:
         ip.error(
-            "--metric klein needs --method min-accel: the Klein form is indefinite "
-            "and only defines the stationary curves of min-accel"
+            "--metric klein needs --method min-accel or min-jerk: the Klein form is "
+            "indefinite and only defines their stationary curves"
         )
     if (
         args.metric is not None
@@ -400,14 +404,16 @@ def _check_usage(args: argparse.Namespace, ip: argparse.ArgumentParser) -> _Plan
             f"JSON/NPY file, got {args.metric!r}"
         )
     if args.samples_per_segment is not None:
-        if args.method != "min-accel":
-            ip.error("--samples-per-segment applies to --method min-accel only")
+        if args.method not in SOLVED:
+            ip.error(
+                "--samples-per-segment applies to --method min-accel or min-jerk only"
+            )
         if args.samples_per_segment < 1:
             ip.error("--samples-per-segment must be at least 1")
     if args.scheme is not None and args.method != "min-accel":
         ip.error("--scheme applies to --method min-accel only")
-    if args.coupled and args.method != "min-accel":
-        ip.error("--coupled applies to --method min-accel only")
+    if args.coupled and args.method not in SOLVED:
+        ip.error("--coupled applies to --method min-accel or min-jerk only")
     if args.chart is not None and args.method != "expmap":
         ip.error("--chart applies to --method expmap only")
     if args.num_times is not None and args.num_times < 2:
