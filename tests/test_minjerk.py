@@ -254,26 +254,29 @@ def test_klein_is_bi_invariant_and_stationary():
     moved = sj.min_jerk(_transformed(kf, G, H), sj.Klein())
     ts = jnp.linspace(kf.times[0], kf.times[-1], 57)
     np.testing.assert_allclose(moved.pose(ts), G @ tr.pose(ts) @ H, atol=1e-8)
-    # The dual solve's curve is stationary for the coupled discrete Klein energy.
-    from se3jax._solver.descent import Problem, newton_linearize
+    # The dual solve's curve is stationary for the coupled discrete Klein energy
+    # (its slope along free directions, by finite differences, against the
+    # slope at a perturbed curve).
+    from se3jax._solver.descent import Problem, energy
 
     m = 2
     t = node_times(kf.times, m)
     scheme = SepticScheme()
     nn = t.shape[0]
     key_idx = np.arange(kf.n) * m
-    V, A, B = tr.twist_rates(t.at[-1].add(-1e-12))
-    state = (tr.pose(t.at[-1].add(-1e-12)).at[key_idx].set(kf.poses), V, A, B)
-    p = Problem(
-        scheme,
-        sj.Klein(),
-        scheme.element_lengths(t, kf),
-        scheme.free_mask(kf, nn, key_idx),
-        None,
-    )
-    g = newton_linearize(p, state, nn, with_hessian=False).gradient
-    scale = newton_linearize(p, state, nn, with_hessian=False).energy
-    assert float(jnp.max(jnp.abs(g))) < 1e-6 * (1 + abs(float(scale)))
+    t_in = t.at[-1].add(-1e-12)  # the last node: the end of the last piece
+    state = (tr.pose(t_in).at[key_idx].set(kf.poses), *tr.twist_rates(t_in))
+    mask = scheme.free_mask(kf, nn, key_idx)
+    p = Problem(scheme, sj.Klein(), scheme.element_lengths(t, kf), mask, None)
+    along = jax.jit(lambda base, e, d: energy(p, scheme.retract_local(base, e * d)))
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        d = jnp.asarray(rng.normal(size=(nn, 24))) * mask
+        moved = scheme.retract_local(state, 0.05 * d[::-1])
+        slope = fd5(lambda e, d=d: along(state, e, d))
+        off = fd5(lambda e, d=d, moved=moved: along(moved, e, d))
+        print(f"slope {float(slope):.2e} against {float(off):.2e}")
+        assert abs(float(slope)) < 1e-6 * abs(float(off)), (slope, off)
 
 
 @pytest.fixture(scope="module")

@@ -56,7 +56,9 @@ __all__ = [
     "chart_derivatives",
     "end_rates",
     "septic_coeffs",
+    "septic_mask",
     "start_jerk",
+    "with_end_rates",
 ]
 
 # Gauss–Legendre points per step. The jerk of a degree-7 chart polynomial is
@@ -130,6 +132,37 @@ def end_rates(delta, V1, A1, B1):
 def start_jerk(V0, A0, B0):
     """ξ⃛ at the start of a step (ξ = 0): ``V̈₀ + ½ [V₀, V̇₀]``."""
     return B0 + 0.5 * _ad(V0, A0)
+
+
+def with_end_rates(kf, key_idx, A):
+    """``A`` (node twist rates ``(N, d)``) with the prescribed end rates (their first d entries).
+
+    d = 6 on SE(3); d = 3, the rotational part, on SO(3).
+    """
+    d = A.shape[-1]
+    if kf.twist_rate_start is not None:
+        A = A.at[0].set(kf.twist_rate_start[:d])
+    if kf.twist_rate_end is not None:
+        A = A.at[last_node(kf, key_idx)].set(kf.twist_rate_end[:d])
+    return A
+
+
+def septic_mask(quintic_mask, kf, key_idx):
+    """The septic free mask from the quintic one ``(N, 3d)``: given end rates fixed, V̈ free.
+
+    V̈ (d more columns) is free at every node but a ragged member's padding.
+    """
+    N, d = quintic_mask.shape[0], quintic_mask.shape[1] // 3
+    m = quintic_mask
+    if kf.twist_rate_start is not None:
+        m = m.at[0, 2 * d :].set(False)
+    if kf.twist_rate_end is not None:
+        m = m.at[last_node(kf, key_idx), 2 * d :].set(False)
+    rate2 = jnp.ones((N, d), bool)
+    past = past_last(kf, key_idx, N)
+    if past is not None:
+        rate2 = rate2 & ~past[:, None]
+    return jnp.concatenate([m, rate2], 1)
 
 
 class SepticScheme:
@@ -233,40 +266,22 @@ class SepticScheme:
 
     # -- problem set-up --------------------------------------------------------
     @staticmethod
-    def _rates(kf, key_idx, A):
-        # The prescribed end twist rates.
-        if kf.twist_rate_start is not None:
-            A = A.at[0].set(kf.twist_rate_start)
-        if kf.twist_rate_end is not None:
-            A = A.at[last_node(kf, key_idx)].set(kf.twist_rate_end)
-        return A
-
-    @staticmethod
     def initial_state(kf, warm: Trajectory, node_times, key_idx):
         """The exp-map spline's poses, twists and rates, V̈ = 0; the boundary data from kf."""
         g, V, A = QuinticScheme.initial_state(kf, warm, node_times, key_idx)
-        A = SepticScheme._rates(kf, key_idx, A)
+        A = with_end_rates(kf, key_idx, A)
         return g, V, A, jnp.zeros_like(A)
 
     @staticmethod
     def anchor(state, kf, key_idx):
         """``state`` with the fixed variables (keyframe poses, end twists and rates) from kf."""
         g, V = HermiteScheme.anchor(state[:2], kf, key_idx)
-        return g, V, SepticScheme._rates(kf, key_idx, state[2]), state[3]
+        return g, V, with_end_rates(kf, key_idx, state[2]), state[3]
 
     @staticmethod
     def free_mask(kf, num_nodes, key_idx):
         """Free variables: as the quintic scheme's but the given end rates, and every V̈ but padding's."""
-        m = QuinticScheme.free_mask(kf, num_nodes, key_idx)
-        if kf.twist_rate_start is not None:
-            m = m.at[0, 12:].set(False)
-        if kf.twist_rate_end is not None:
-            m = m.at[last_node(kf, key_idx), 12:].set(False)
-        rate2 = jnp.ones((num_nodes, 6), bool)
-        past = past_last(kf, key_idx, num_nodes)
-        if past is not None:
-            rate2 = rate2 & ~past[:, None]
-        return jnp.concatenate([m, rate2], 1)
+        return septic_mask(QuinticScheme.free_mask(kf, num_nodes, key_idx), kf, key_idx)
 
     element_lengths = staticmethod(HermiteScheme.element_lengths)
     num_nodes = staticmethod(HermiteScheme.num_nodes)

@@ -26,9 +26,14 @@ from se3jax._methods.hermite import (
     HermiteScheme,
     gauss_legendre,
     last_node,
-    past_last,
 )
-from se3jax._methods.septic import QUAD_POINTS, chart_derivatives, septic_coeffs
+from se3jax._methods.septic import (
+    QUAD_POINTS,
+    chart_derivatives,
+    septic_coeffs,
+    septic_mask,
+    with_end_rates,
+)
 from se3jax._methods.so3hermite import RotationMetric, SO3HermiteScheme, jr_inv_apply
 from se3jax._methods.so3quintic import SO3QuinticScheme
 from se3jax.lie.phi import cross, jr_series, rotate, so3_exp_apply
@@ -175,37 +180,20 @@ class SO3SepticScheme:
 
     # -- problem set-up --------------------------------------------------------
     @staticmethod
-    def _rates(kf, key_idx, a):
-        # The prescribed end rates ω̇ (the rotational part of the twist rates).
-        if kf.twist_rate_start is not None:
-            a = a.at[0].set(kf.twist_rate_start[:3])
-        if kf.twist_rate_end is not None:
-            a = a.at[last_node(kf, key_idx)].set(kf.twist_rate_end[:3])
-        return a
-
-    @staticmethod
     def initial_state(kf, m: int, key_idx):
         """The quintic scheme's warm start (its cubic and rates), ω̈ = 0, the end rates from kf."""
         R, w, a = SO3QuinticScheme.initial_state(kf, m, key_idx)
-        return R, w, SO3SepticScheme._rates(kf, key_idx, a), jnp.zeros_like(a)
+        return R, w, with_end_rates(kf, key_idx, a), jnp.zeros_like(a)
 
     @staticmethod
     def anchor(state, kf, key_idx):
         R, w = SO3HermiteScheme.anchor(state[:2], kf, key_idx)
-        return R, w, SO3SepticScheme._rates(kf, key_idx, state[2]), state[3]
+        return R, w, with_end_rates(kf, key_idx, state[2]), state[3]
 
     @staticmethod
     def free_mask(kf, num_nodes, key_idx):
         m = SO3QuinticScheme.free_mask(kf, num_nodes, key_idx)
-        if kf.twist_rate_start is not None:
-            m = m.at[0, 6:].set(False)
-        if kf.twist_rate_end is not None:
-            m = m.at[last_node(kf, key_idx), 6:].set(False)
-        rate2 = jnp.ones((num_nodes, 3), bool)
-        past = past_last(kf, key_idx, num_nodes)
-        if past is not None:
-            rate2 = rate2 & ~past[:, None]
-        return jnp.concatenate([m, rate2], 1)
+        return septic_mask(m, kf, key_idx)
 
     element_lengths = staticmethod(HermiteScheme.element_lengths)
     num_nodes = staticmethod(HermiteScheme.num_nodes)
