@@ -53,6 +53,7 @@ class FDScheme:
     nvar = 6
     width = 3
     default_samples = 16
+    order = 2  # the energy's integrand: the second derivative (acceleration)
 
     @staticmethod
     def retract(state, x):

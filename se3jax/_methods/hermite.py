@@ -297,6 +297,7 @@ class HermiteScheme:
     nvar = 12  # per node: δ (6) then dV (6)
     width = 2  # an element couples nodes k and k+1
     default_samples = 4
+    order = 2  # the energy's integrand: the second derivative (acceleration)
 
     def __init__(self, quad_points: int = QUAD_POINTS):
         self.x, self.w = gauss_legendre(quad_points)

@@ -224,9 +224,6 @@ def _solve_impl(
     # ``status``: the input checks' status, merged into the result inside this
     # program (an eager call then compiles and dispatches nothing else).
     scheme = _ALL_SCHEMES[scheme_name]()
-    order = getattr(
-        scheme, "order", 2
-    )  # the energy's derivative: 2 acceleration, 3 jerk
     # numpy (static): the implicit-derivative rule must not close over tracers.
     key_idx = np.arange(kf.n) * m
     nn = scheme.num_nodes(node_times(kf.times, m))
@@ -252,13 +249,15 @@ def _solve_impl(
         # the order of a sum, hence the 32 eps floor (the polishing step at
         # convergence restores full accuracy).
         fi = jnp.finfo(dtype)
-        floor = _rounding_energy(kf, metric, t_nodes, order)
+        floor = _rounding_energy(kf, metric, t_nodes, scheme.order)
         if metric.definite is True or (
             solver in MINIMISERS and not isinstance(metric, Klein)
         ):
             S = None  # |W| = W: the loop's first evaluation is S
         else:
-            S = _chart_energy(warm, _abs_metric(metric).matrix().astype(dtype), order)
+            S = _chart_energy(
+                warm, _abs_metric(metric).matrix().astype(dtype), scheme.order
+            )
 
         def threshold(E0):
             scale = E0 if S is None else S

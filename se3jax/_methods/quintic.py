@@ -204,6 +204,7 @@ class QuinticScheme:
     nvar = 18  # per node: δ (6), dV (6), dV̇ (6)
     width = 2  # an element couples nodes k and k+1
     default_samples = 2
+    order = 2  # the energy's integrand: the second derivative (acceleration)
 
     def __init__(self, quad_points: int = QUAD_POINTS):
         self.x, self.w = gauss_legendre(quad_points)

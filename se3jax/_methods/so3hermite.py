@@ -162,6 +162,7 @@ class SO3HermiteScheme:
     nvar = 6  # per node: δ (3) then dω (3)
     width = 2
     default_samples = 4
+    order = 2  # the energy's integrand: the second derivative (acceleration)
 
     def __init__(self, quad_points: int = QUAD_POINTS):
         self.x, self.w = gauss_legendre(quad_points)

@@ -64,6 +64,7 @@ class SO3QuinticScheme:
     nvar = 9  # per node: δ (3), dω (3), dω̇ (3)
     width = 2
     default_samples = 2
+    order = 2  # the energy's integrand: the second derivative (acceleration)
 
     def __init__(self, quad_points: int = QUAD_POINTS):
         self.x, self.w = gauss_legendre(quad_points)

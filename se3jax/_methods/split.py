@@ -246,7 +246,7 @@ def rotation_run(
     U = jnp.linalg.cholesky(rmetric.J.astype(dtype)) if solver in MINIMISERS else None
     p = rotation_problem(kf, rmetric, m, U, scheme_name)
     fi = jnp.finfo(dtype)
-    floor = _rounding_energy(kf, rmetric, t_nodes, getattr(scheme, "order", 2))
+    floor = _rounding_energy(kf, rmetric, t_nodes, scheme.order)
 
     def threshold(E0):
         return (tol * tol + 32 * fi.eps) * (E0 + fi.tiny) + floor
@@ -323,7 +323,7 @@ def _solve_split_impl(
     info = dict(info)
     rot_energy = solution_energy(problem, kf, rmetric, state, info["energy"])
 
-    jerk = getattr(scheme, "order", 2) == 3
+    jerk = scheme.order == 3
     cpos, epos = position_jerk_spline(kf) if jerk else position_spline(kf)
     epos = beta.astype(kf.dtype) * epos
     # The translation is exact: its share of the energy is the same at every
