@@ -101,6 +101,19 @@ def past_last(kf, key_idx, num_nodes):
     return jnp.arange(num_nodes) > last_node(kf, key_idx)
 
 
+def with_free_rates(mask, kf, key_idx, d: int):
+    """``mask`` ``(N, k)`` with d more columns: free at every node but a ragged member's padding.
+
+    The columns of a rate every node carries and no boundary condition fixes.
+    """
+    N = mask.shape[0]
+    rate = jnp.ones((N, d), bool)
+    past = past_last(kf, key_idx, N)
+    if past is not None:
+        rate = rate & ~past[:, None]
+    return jnp.concatenate([mask, rate], 1)
+
+
 def _element_map(g, V):
     """The element map x → y = (Δ', V₀', m₁') at x = 0 and its first-order pieces.
 

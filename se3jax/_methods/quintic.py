@@ -38,6 +38,7 @@ from se3jax._methods.hermite import (
     gauss_legendre,
     hermite_basis,
     past_last,
+    with_free_rates,
 )
 from se3jax._methods.pointjac import point_jacobian
 from se3jax._model.metrics import Metric
@@ -396,11 +397,7 @@ class QuinticScheme:
     def free_mask(kf, num_nodes, key_idx):
         """Free variables: as the cubic scheme's, and every node's twist rate but padding's."""
         m = HermiteScheme.free_mask(kf, num_nodes, key_idx)
-        past = past_last(kf, key_idx, num_nodes)
-        rate = jnp.ones((num_nodes, 6), bool)
-        if past is not None:
-            rate = rate & ~past[:, None]
-        return jnp.concatenate([m, rate], 1)
+        return with_free_rates(m, kf, key_idx, 6)
 
     element_lengths = staticmethod(HermiteScheme.element_lengths)
     num_nodes = staticmethod(HermiteScheme.num_nodes)

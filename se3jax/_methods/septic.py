@@ -36,7 +36,7 @@ from se3jax._methods.hermite import (
     HermiteScheme,
     gauss_legendre,
     last_node,
-    past_last,
+    with_free_rates,
 )
 from se3jax._methods.quintic import QuinticScheme, _ad, _moved
 from se3jax._model.metrics import Metric
@@ -152,17 +152,13 @@ def septic_mask(quintic_mask, kf, key_idx):
 
     V̈ (d more columns) is free at every node but a ragged member's padding.
     """
-    N, d = quintic_mask.shape[0], quintic_mask.shape[1] // 3
+    d = quintic_mask.shape[1] // 3
     m = quintic_mask
     if kf.twist_rate_start is not None:
         m = m.at[0, 2 * d :].set(False)
     if kf.twist_rate_end is not None:
         m = m.at[last_node(kf, key_idx), 2 * d :].set(False)
-    rate2 = jnp.ones((N, d), bool)
-    past = past_last(kf, key_idx, N)
-    if past is not None:
-        rate2 = rate2 & ~past[:, None]
-    return jnp.concatenate([m, rate2], 1)
+    return with_free_rates(m, kf, key_idx, d)
 
 
 class SepticScheme:

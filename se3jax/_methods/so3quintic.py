@@ -26,6 +26,7 @@ from se3jax._methods.hermite import (
     gauss_legendre,
     last_node,
     past_last,
+    with_free_rates,
 )
 from se3jax._methods.quintic import (
     QUAD_POINTS,
@@ -230,11 +231,7 @@ class SO3QuinticScheme:
     @staticmethod
     def free_mask(kf, num_nodes, key_idx):
         m = SO3HermiteScheme.free_mask(kf, num_nodes, key_idx)
-        rate = jnp.ones((num_nodes, 3), bool)
-        past = past_last(kf, key_idx, num_nodes)
-        if past is not None:
-            rate = rate & ~past[:, None]
-        return jnp.concatenate([m, rate], 1)
+        return with_free_rates(m, kf, key_idx, 3)
 
     element_lengths = staticmethod(HermiteScheme.element_lengths)
     num_nodes = staticmethod(HermiteScheme.num_nodes)
