@@ -28,6 +28,15 @@ if "xla_disable_hlo_passes" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] += (
         " --xla_disable_hlo_passes=while-loop-invariant-code-motion,simplify-while-loops"
     )
+# And XLA's CPU preset for compile time (also in sj.compiler_options(), here
+# for the programs the tests jit themselves): 15% less XLA time on the
+# min_jerk and min_accel tests at level 0. Only on a jaxlib known to have it:
+# XLA aborts on an unknown flag.
+if "xla_cpu_opt_preset" not in os.environ["XLA_FLAGS"]:
+    from importlib.metadata import version as _version
+
+    if tuple(int(p) for p in _version("jaxlib").split(".")[:2]) >= (0, 10):
+        os.environ["XLA_FLAGS"] += " --xla_cpu_opt_preset=CPU_OPT_PRESET_FAST_COMPILE"
 
 # A persistent XLA compilation cache shared by every process of a test run:
 # the README's command runs one pytest per file, and several files (and the
@@ -40,6 +49,9 @@ os.environ.setdefault(
     "JAX_COMPILATION_CACHE_DIR",
     os.path.join(os.path.dirname(os.path.dirname(__file__)), ".jax_cache"),
 )
+# Every program, however quick to compile: the small ones (validation, warm
+# starts, sampling) recur in most files.
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
 import jax
 import numpy as np

@@ -94,7 +94,9 @@ def test_compiler_options_and_their_fallback(monkeypatch):
     from se3jax._util import compile as _compile
 
     opts = sj.compiler_options()
-    assert opts in ({}, {"xla_cpu_use_fusion_emitters": False})
+    # Those of se3jax's options this jaxlib accepts (all of them on jaxlib 0.10).
+    assert opts.items() <= _compile._OPTIONS.items()
+    assert opts.get("xla_cpu_use_fusion_emitters", False) is False
     # Accepted by a top-level jit (what the README tells users to do).
     f = jax.jit(lambda x: 2 * x, compiler_options=opts)
     assert float(f(3.0)) == 6.0
@@ -104,11 +106,15 @@ def test_compiler_options_and_their_fallback(monkeypatch):
     jax.jit(lambda x: seen.append(_compile.at_top_level()) or x)(1.0)
     jax.vmap(lambda x: seen.append(_compile.at_top_level()) or x)(jnp.ones(2))
     assert seen == [False, False]
-    # A jaxlib that does not know the option: no options, not an error.
-    monkeypatch.setattr(_compile, "_OPTIONS", {"xla_se3jax_no_such_option": True})
+    # A jaxlib that does not know an option: the others, not an error.
+    monkeypatch.setattr(
+        _compile,
+        "_OPTIONS",
+        {"xla_se3jax_no_such_option": True, "xla_cpu_use_fusion_emitters": False},
+    )
     _compile._supported.cache_clear()
     try:
-        assert sj.compiler_options() == {}
+        assert sj.compiler_options() == {"xla_cpu_use_fusion_emitters": False}
     finally:
         _compile._supported.cache_clear()
 

@@ -7,7 +7,7 @@ MLIR fusion emitters compile such kernels much more slowly than the classic
 elemental emitter, and the code they produce runs only a little faster, so
 the classic emitter wins for a program called a few hundred times or fewer
 (BENCHMARKS.md, "Compile time: where it goes"). se3jax compiles its own entry
-points (eager calls) with the classic emitter.
+points (eager calls) with the classic emitter and XLA's compile-time preset.
 
 The options apply only to a computation se3jax compiles itself (an eager call
 of :func:`se3jax.min_accel`). A user who jits a function around se3jax (for
@@ -17,7 +17,8 @@ can pass the same options::
     jax.jit(jax.vmap(sj.min_accel), compiler_options=sj.compiler_options())
 
 or set them for the whole process before JAX starts,
-``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false``.
+``XLA_FLAGS="--xla_cpu_use_fusion_emitters=false
+--xla_cpu_opt_preset=CPU_OPT_PRESET_FAST_COMPILE"``.
 """
 
 from __future__ import annotations
@@ -29,19 +30,28 @@ import jax
 
 __all__ = ["at_top_level", "compiler_options"]
 
-_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+# The classic emitter, and XLA's CPU preset for compile time: it skips
+# optimisations that cost compile time and buy these programs no run time
+# (BENCHMARKS.md, "Compile time: XLA's compile-time preset").
+_OPTIONS = {
+    "xla_cpu_use_fusion_emitters": False,
+    "xla_cpu_opt_preset": "CPU_OPT_PRESET_FAST_COMPILE",
+}
 
 
 @functools.cache
-def _supported() -> bool:
-    # A jaxlib that does not know the option (older or newer than the one
-    # se3jax was written against) rejects it at compile time; then compile
-    # with the defaults.
-    try:
-        jax.jit(lambda: 0.0, compiler_options=dict(_OPTIONS)).lower().compile()
-    except Exception:  # any rejection means "not supported"
-        return False
-    return True
+def _supported() -> tuple[str, ...]:
+    # A jaxlib that does not know an option (older or newer than the one
+    # se3jax was written against) rejects it at compile time; each is probed
+    # on its own and only those accepted are used.
+    ok = []
+    for name, value in _OPTIONS.items():
+        try:
+            jax.jit(lambda: 0.0, compiler_options={name: value}).lower().compile()
+        except Exception:  # any rejection means "not supported"
+            continue
+        ok.append(name)
+    return tuple(ok)
 
 
 def compiler_options() -> dict[str, Any]:
@@ -49,13 +59,13 @@ def compiler_options() -> dict[str, Any]:
 
     Pass them to ``jax.jit(..., compiler_options=sj.compiler_options())`` when
     jitting a function that calls se3jax; they only touch CPU code generation
-    (elsewhere they are ignored). Empty when the installed jaxlib does not
-    accept them.
+    (elsewhere they are ignored): XLA's classic CPU emitter and its
+    compile-time preset. Only the options the installed jaxlib accepts.
 
     Returns:
         ``{option name: value}``, possibly empty.
     """
-    return dict(_OPTIONS) if _supported() else {}
+    return {name: _OPTIONS[name] for name in _supported()}
 
 
 def at_top_level() -> bool:
