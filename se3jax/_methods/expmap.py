@@ -186,12 +186,17 @@ _GLOBAL_CHART_ERROR = (
 
 @entry_jit
 def _global(kf: Keyframes) -> Trajectory:
-    A1inv = inverse(kf.poses[0])
-    xi = log(A1inv @ kf.poses)  # (n, 6)
+    n = kf.n
+    # ξᵢ = log(A₁⁻¹Aᵢ) and the chords Δᵢ = log(Aᵢ⁻¹Aᵢ₊₁), in one evaluation.
+    rel = jnp.concatenate(
+        [inverse(kf.poses[0]) @ kf.poses, inverse(kf.poses[:-1]) @ kf.poses[1:]]
+    )
+    logs = log(rel)
+    xi = logs[:n]  # (n, 6)
     # The principal logs are usable only if they agree with the continuous lift
     # of the keyframe sequence to unit quaternions: q(ξᵢ) ⊗ q(Δᵢ) = +q(ξᵢ₊₁).
-    rel = log(inverse(kf.poses[:-1]) @ kf.poses[1:])
-    lift = jnp.sum(_qmul(_quat(xi[:-1, :3]), _quat(rel[:, :3])) * _quat(xi[1:, :3]), -1)
+    q = _quat(logs[:, :3])
+    lift = jnp.sum(_qmul(q[: n - 1], q[n:]) * q[1:n], -1)
     h = jnp.diff(kf.times)
     nv = None if kf.valid is None else num_valid(kf)
     m0 = kf.twist_start  # Φ(ξ₁ = 0) = I

@@ -178,26 +178,36 @@ def ad(xi: Float[Array, "*b 6"]) -> Float[Array, "*b 6 6"]:
     return _blocks(W, skew(xi[..., 3:]), W)
 
 
+def _outer(a: Array, b: Array) -> Array:
+    return a[..., :, None] * b[..., None, :]
+
+
 def _jacobian_parts(xi: Array):
     """SO(3) right Jacobian, its inverse, and the coupling block Q_r of Φ."""
     w, v = xi[..., :3], xi[..., 3:]
     t2 = sq_norm(w)
+    wv = jnp.sum(w * v, -1)[..., None, None]
     W, Vh = skew(w), skew(v)
-    W2 = W @ W
+    eye = eye_like(w)
+    # Products of skew matrices reduced to outer products (element-wise, no
+    # 3x3 matmuls): ŵ² = wwᵀ − θ²I, ŵv̂ = vwᵀ − (w·v)I, ŵv̂ŵ = −(w·v)ŵ.
+    W2 = _outer(w, w) - t2[..., None, None] * eye
     F = tl.coefficients(t2)[..., None, None, :]
     b, c, d, e = F[..., 1], F[..., 2], F[..., 3], tl.coef_e_from(F)
     k = tl.coef_k(t2)[..., None, None]
-    eye = eye_like(w)
     Jr = eye - b * W + c * W2
     Jr_inv = eye + 0.5 * W + k * W2
-    WV, VW, WVW = W @ Vh, Vh @ W, W @ Vh @ W
+    u = jnp.cross(w, v)
     # Barfoot's Q(ρ, φ) evaluated at (−v, −ω): the right Jacobian is the left one
-    # at −ξ; odd-degree terms flip sign.
+    # at −ξ; odd-degree terms flip sign. In outer products:
+    # ŵv̂ + v̂ŵ − ŵv̂ŵ = vwᵀ + wvᵀ − 2(w·v)I + (w·v)ŵ,
+    # ŵ²v̂ + v̂ŵ² − 3ŵv̂ŵ = w(w×v)ᵀ − (w×v)wᵀ − 2θ²v̂ + 3(w·v)ŵ,
+    # ŵv̂ŵ·ŵ + ŵ·ŵv̂ŵ = −2(w·v)ŵ².
     Q = (
         -0.5 * Vh
-        + c * (WV + VW - WVW)
-        - d * (W2 @ Vh + Vh @ W2 - 3 * WVW)
-        + e * (WVW @ W + W @ WVW)
+        + c * (_outer(v, w) + _outer(w, v) - 2 * wv * eye + wv * W)
+        - d * (_outer(w, u) - _outer(u, w) - 2 * t2[..., None, None] * Vh + 3 * wv * W)
+        - 2 * e * wv * W2
     )
     return Jr, Jr_inv, Q
 

@@ -176,17 +176,20 @@ def _table(K: int) -> tuple[tuple[float, ...], ...]:
 
 
 def _values(t2: Array, K: int) -> Array:
+    # Members are columns of one (*b, K) array, each picking its branch by a
+    # constant mask (no per-member slices and stack): fewer kernels.
     thr = small_angle_threshold(t2.dtype)
-    small = t2 < thr * thr
-    big = t2 > _TAIL_SWITCH
-    x = jnp.where(big, 0, t2)[..., None]
+    s = t2[..., None]
+    small = s < thr * thr
+    big = s > _TAIL_SWITCH
+    member = np.arange(1, K + 1)
+    x = jnp.where(big, 0, s)
     cols = _table(K)
-    taylor = jnp.full_like(x, 0) + jnp.asarray(cols[-1], t2.dtype)
+    taylor = jnp.zeros_like(x) + jnp.asarray(cols[-1], t2.dtype)
     for c in cols[-2::-1]:
         taylor = taylor * x + jnp.asarray(c, t2.dtype)
-    out = []
     # F_1 … F_4: the direct formulas above the threshold (a dummy angle below it).
-    t = jnp.sqrt(jnp.where(small, jnp.ones_like(t2), t2))
+    t = jnp.sqrt(jnp.where(small, jnp.ones_like(s), s))
     sn, cs = jnp.sin(t), jnp.cos(t)
     direct = (
         sn / t,
@@ -194,18 +197,22 @@ def _values(t2: Array, K: int) -> Array:
         (t - sn) / (t * t * t),
         (t * t + 2 * cs - 2) / (2 * t**4),
     )
-    for n in range(1, min(K, 4) + 1):
-        out.append(jnp.where(small, taylor[..., n - 1], direct[n - 1]))
+    pick = direct[min(K, 4) - 1]
+    for n in range(min(K, 4) - 1, 0, -1):
+        pick = jnp.where(member == n, direct[n - 1], pick)
+    out = jnp.where(small, taylor, pick)
     if K > 4:
         # F_5 …: Taylor up to θ = 4, the upward recurrence beyond.
-        sb = jnp.where(big, t2, _TAIL_SWITCH)
+        sb = jnp.where(big, s, _TAIL_SWITCH)
         tb = jnp.sqrt(sb)
         chain = {1: jnp.sin(tb) / tb, 2: 2 * jnp.sin(tb / 2) ** 2 / sb}
         for j in range(1, K - 1):
             chain[j + 2] = (1 / math.factorial(j) - chain[j]) / sb
-        for n in range(5, K + 1):
-            out.append(jnp.where(big, chain[n], taylor[..., n - 1]))
-    return jnp.stack(out, -1)
+        tail = chain[K]
+        for n in range(K - 1, 4, -1):
+            tail = jnp.where(member == n, chain[n], tail)
+        out = jnp.where(member <= 4, out, jnp.where(big, tail, taylor))
+    return out
 
 
 @functools.cache
