@@ -119,6 +119,29 @@ def test_compiler_options_and_their_fallback(monkeypatch):
         _compile._supported.cache_clear()
 
 
+def test_eager_calls_compile_by_size(monkeypatch):
+    from se3jax._util import compile as _compile
+
+    full, quick = sj.compiler_options(), sj.compiler_options(optimize=False)
+    assert full.items() <= quick.items()
+    if "xla_backend_optimization_level" in _compile._supported():
+        assert quick["xla_backend_optimization_level"] == 0
+    assert _compile.eager_tier(_compile.QUICK_SIZE) == "quick"
+    assert _compile.eager_tier(_compile.QUICK_SIZE + 1) == "full"
+    seen = []
+    jax.jit(lambda x: seen.append(_compile.eager_tier(1)) or x)(1.0)
+    assert seen == [None] and _compile.tier_options(None) is None
+    # An entry point picks its jit by the elements of its array arguments.
+    tiers = []
+    real = _compile.tier_options
+    monkeypatch.setattr(_compile, "tier_options", lambda t: tiers.append(t) or real(t))
+    f = _compile.entry_jit(lambda x: 2 * x)
+    assert float(f(jnp.ones(8))[0]) == 2.0
+    assert float(f(jnp.ones(_compile.QUICK_SIZE + 1))[0]) == 2.0
+    assert float(jax.jit(f)(jnp.ones(8))[0]) == 2.0
+    assert tiers == ["quick", "full", None]
+
+
 EAGER = {
     "expmap_spline(local)": lambda kf: sj.expmap_spline(kf, chart="local"),
     "expmap_spline(global)": lambda kf: sj.expmap_spline(kf),

@@ -14,6 +14,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from se3jax._linalg.dense import pivoted_solve
+
 __all__ = ["block_thomas_solve", "tridiagonal_jacobian"]
 
 _Nodes = Float[Array, "n d"]
@@ -92,7 +94,7 @@ def block_thomas_solve(
         u_prev, r_prev = carry
         lo, di, uu, r = inp
         piv = di - lo @ u_prev
-        sol = jnp.linalg.solve(
+        sol = pivoted_solve(
             piv, jnp.concatenate([uu, (r - lo @ r_prev)[:, None]], axis=1)
         )
         u, rr = sol[:, :d], sol[:, d]

@@ -25,10 +25,10 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.lax.linalg import tridiagonal_solve
 from jaxtyping import Array
 
 from se3jax._linalg.bandjac import block_thomas_solve, tridiagonal_jacobian
+from se3jax._linalg.dense import tridiagonal_solve
 from se3jax._model.keyframes import Keyframes
 from se3jax._model.ragged import num_valid
 from se3jax._model.trajectory import Trajectory
@@ -105,9 +105,7 @@ def spline_slopes(h, d, start, end, nv):
         jnp.where(pad if r.ndim == 1 else pad[:, None], v, r)
         for r, v in zip(rows, (zero, one, zero, zero), strict=True)
     )
-    return jax.lax.linalg.tridiagonal_solve(
-        lower.at[0].set(zero), diag, upper.at[-1].set(zero), rhs
-    )
+    return tridiagonal_solve(lower, diag, upper, rhs)
 
 
 def hermite_acc(p0, p1, m0, m1, h):

@@ -41,7 +41,7 @@ from se3jax._solver.implicit import element_terms, implicit_solution, structured
 from se3jax._solver.results import RESULTS
 from se3jax._util.checks import as_array, is_concrete
 from se3jax._util.chunks import in_chunks
-from se3jax._util.compile import at_top_level, compiler_options
+from se3jax._util.compile import eager_tier, tier_options
 
 __all__ = ["SOLVERS", "min_accel"]
 
@@ -336,11 +336,18 @@ def _solution_energy_jvp(problem, primals, tangents):
     return value, de
 
 
+def call_size(kf, m: int) -> int:
+    # A call's size for its compile tier: keyframe poses' elements times the
+    # steps per interval (16 per solver node, batch included).
+    return int(kf.poses.size) * m
+
+
 @functools.cache
-def jitted_solve(top_level: bool = False):
-    # Two jits: with se3jax's compiler options for an eager call, without them
-    # inside a user's trace (JAX takes options only at the top level). Built
-    # on first use: probing the options starts a backend, importing must not.
+def jitted_solve(tier: str | None = None):
+    # One jit per compile tier (se3jax._util.compile.eager_tier): with
+    # se3jax's options for an eager call, without inside a user's trace (JAX
+    # takes options only at the top level). Built on first use: probing the
+    # options starts a backend, importing must not.
     return jax.jit(
         _solve_impl,
         static_argnames=(
@@ -353,7 +360,7 @@ def jitted_solve(top_level: bool = False):
             "dual",
             "minimum",
         ),
-        compiler_options=compiler_options() if top_level else None,
+        compiler_options=tier_options(tier),
     )
 
 
@@ -589,9 +596,9 @@ def min_accel(
     if decouple and not dual:
         from se3jax._methods.split import jitted_split
 
-        solve, kw = jitted_split(at_top_level()), {"scheme_name": scheme}
+        solve, kw = jitted_split(eager_tier(call_size(kf, m))), {"scheme_name": scheme}
     else:
-        solve = jitted_solve(at_top_level())
+        solve = jitted_solve(eager_tier(call_size(kf, m)))
         kw = {"scheme_name": scheme, "dual": dual}
     traj = solve(
         kf,

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 from se3jax._methods.minaccel import (
     MINIMISERS,
     SOLVERS,
+    call_size,
     check_controls,
     check_metric,
     check_problem,
@@ -33,7 +34,7 @@ from se3jax._model.trajectory import Trajectory
 from se3jax._model.validate import guard
 from se3jax._solver.results import RESULTS
 from se3jax._util.checks import as_array
-from se3jax._util.compile import at_top_level
+from se3jax._util.compile import eager_tier
 
 __all__ = ["min_jerk"]
 
@@ -170,9 +171,9 @@ def min_jerk(
         jerk=True,
     )
     if decouple and not dual:
-        solve, kw = jitted_split(at_top_level()), {}
+        solve, kw = jitted_split(eager_tier(call_size(kf, m))), {}
     else:
-        solve, kw = jitted_solve(at_top_level()), {"dual": dual}
+        solve, kw = jitted_solve(eager_tier(call_size(kf, m))), {"dual": dual}
     traj = solve(
         kf,
         metric,

@@ -51,7 +51,7 @@ from se3jax._solver.descent import (
 )
 from se3jax._solver.implicit import element_terms, implicit_solution, structured
 from se3jax._util.chunks import in_chunks
-from se3jax._util.compile import compiler_options
+from se3jax._util.compile import tier_options
 
 __all__ = [
     "jitted_split",
@@ -348,7 +348,7 @@ def _solve_split_impl(
 
 
 @functools.cache
-def jitted_split(top_level: bool = False):
+def jitted_split(tier: str | None = None):
     """The decoupled solve, jitted (see ``minaccel.jitted_solve`` for the two jits)."""
     return jax.jit(
         _solve_split_impl,
@@ -361,5 +361,5 @@ def jitted_split(top_level: bool = False):
             "minimum",
             "scheme_name",
         ),
-        compiler_options=compiler_options() if top_level else None,
+        compiler_options=tier_options(tier),
     )

@@ -7,7 +7,10 @@ MLIR fusion emitters compile such kernels much more slowly than the classic
 elemental emitter, and the code they produce runs only a little faster, so
 the classic emitter wins for a program called a few hundred times or fewer
 (BENCHMARKS.md, "Compile time: where it goes"). se3jax compiles its own entry
-points (eager calls) with the classic emitter and XLA's compile-time preset.
+points (eager calls) with the classic emitter and XLA's compile-time preset,
+and a small eager problem (:func:`eager_tier`) also without LLVM's
+optimisations: a single problem's code runs for milliseconds, so the compile
+is what its caller waits for.
 
 The options apply only to a computation se3jax compiles itself (an eager call
 of :func:`se3jax.min_accel`). A user who jits a function around se3jax (for
@@ -28,7 +31,13 @@ from typing import Any
 
 import jax
 
-__all__ = ["at_top_level", "compiler_options"]
+__all__ = [
+    "QUICK_SIZE",
+    "at_top_level",
+    "compiler_options",
+    "eager_tier",
+    "tier_options",
+]
 
 # The classic emitter, and XLA's CPU preset for compile time: it skips
 # optimisations that cost compile time and buy these programs no run time
@@ -37,6 +46,12 @@ _OPTIONS = {
     "xla_cpu_use_fusion_emitters": False,
     "xla_cpu_opt_preset": "CPU_OPT_PRESET_FAST_COMPILE",
 }
+# LLVM without optimisation: about 40 % less compile time, 1.2–3x the run time.
+_UNOPTIMISED = {"xla_backend_optimization_level": 0}
+
+#: Eager calls whose array arguments hold at most this many elements compile
+#: unoptimised (:func:`eager_tier`): one problem of up to about 256 keyframes.
+QUICK_SIZE = 4096
 
 
 @functools.cache
@@ -45,7 +60,7 @@ def _supported() -> tuple[str, ...]:
     # se3jax was written against) rejects it at compile time; each is probed
     # on its own and only those accepted are used.
     ok = []
-    for name, value in _OPTIONS.items():
+    for name, value in {**_OPTIONS, **_UNOPTIMISED}.items():
         try:
             jax.jit(lambda: 0.0, compiler_options={name: value}).lower().compile()
         except Exception:  # any rejection means "not supported"
@@ -54,7 +69,7 @@ def _supported() -> tuple[str, ...]:
     return tuple(ok)
 
 
-def compiler_options() -> dict[str, Any]:
+def compiler_options(optimize: bool = True) -> dict[str, Any]:
     """XLA options for compiling se3jax computations faster, as a fresh dict.
 
     Pass them to ``jax.jit(..., compiler_options=sj.compiler_options())`` when
@@ -62,10 +77,41 @@ def compiler_options() -> dict[str, Any]:
     (elsewhere they are ignored): XLA's classic CPU emitter and its
     compile-time preset. Only the options the installed jaxlib accepts.
 
+    Args:
+        optimize: False adds LLVM's optimisation level 0: about 40 % less
+            compile time for code that runs 1.2–3x slower, for a program run
+            a few times (se3jax's own eager calls on small problems use it).
+
     Returns:
         ``{option name: value}``, possibly empty.
     """
-    return {name: _OPTIONS[name] for name in _supported()}
+    wanted = _OPTIONS if optimize else {**_OPTIONS, **_UNOPTIMISED}
+    return {name: wanted[name] for name in _supported() if name in wanted}
+
+
+def eager_tier(size: int) -> str | None:
+    """How an se3jax entry point compiles a call: None, ``"quick"`` or ``"full"``.
+
+    None inside a user's trace (a plain nested jit: the user's program owns
+    the options). An eager call is one problem: ``"quick"``
+    (``compiler_options(optimize=False)``) when it is small, so that the first
+    answer comes sooner, ``"full"`` when its run time outweighs the compile.
+
+    Args:
+        size: the call's array elements (keyframes and samples), a Python int.
+    """
+    if not at_top_level():
+        return None
+    return "quick" if size <= QUICK_SIZE else "full"
+
+
+def tier_options(tier: str | None) -> dict[str, Any] | None:
+    """The ``compiler_options`` of a tier of :func:`eager_tier`."""
+    return None if tier is None else compiler_options(optimize=tier == "full")
+
+
+def _elements(tree) -> int:
+    return sum(int(getattr(x, "size", 0)) for x in jax.tree.leaves(tree))
 
 
 def at_top_level() -> bool:
@@ -85,22 +131,24 @@ def at_top_level() -> bool:
 
 
 def entry_jit(fn, **jit_kwargs):
-    """``jax.jit(fn)`` that compiles with :func:`compiler_options` when called eagerly.
+    """``jax.jit(fn)`` that compiles with se3jax's options when called eagerly.
 
     An eager call (outside every transformation) compiles one program with
-    se3jax's options instead of dispatching operation by operation; inside a
-    user's trace it is a plain nested jit (JAX takes options only at the top
-    level). Both variants are built on first use: probing the options starts a
+    the options of its :func:`eager_tier` (by the elements of its array
+    arguments) instead of dispatching operation by operation; inside a user's
+    trace it is a plain nested jit (JAX takes options only at the top level).
+    The variants are built on first use: probing the options starts a
     backend, importing must not.
     """
     variants = {}
 
     @functools.wraps(fn)
     def call(*args, **kwargs):
-        top = at_top_level()
-        if top not in variants:
-            options = compiler_options() if top else None
-            variants[top] = jax.jit(fn, compiler_options=options, **jit_kwargs)
-        return variants[top](*args, **kwargs)
+        tier = eager_tier(_elements((args, kwargs)))
+        if tier not in variants:
+            variants[tier] = jax.jit(
+                fn, compiler_options=tier_options(tier), **jit_kwargs
+            )
+        return variants[tier](*args, **kwargs)
 
     return call

@@ -139,10 +139,12 @@ def _grid_poses(traj: sj.Trajectory, t0, t1, n: int):
 
 @functools.cache
 def _compiled(fn, static_argnums=()):
-    # With se3jax's XLA options, like its own entry points; built on first use
-    # (probing the options starts a backend).
+    # With se3jax's XLA options for a program run once, like its own eager
+    # entry points; built on first use (probing the options starts a backend).
     return jax.jit(
-        fn, static_argnums=static_argnums, compiler_options=sj.compiler_options()
+        fn,
+        static_argnums=static_argnums,
+        compiler_options=sj.compiler_options(optimize=False),
     )
 
 
