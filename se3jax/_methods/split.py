@@ -194,10 +194,11 @@ def _rounding_energy(kf, metric: RotationMetric, t_nodes, order: int = 2):
     h = jnp.min(jnp.diff(t_nodes))
     tw = [jnp.abs(x[:3]) for x in (kf.twist_start, kf.twist_end) if x is not None]
     w = jnp.max(jnp.stack(tw)) if tw else 0.0
-    a = 10 * eps * (1 / h + w) / h ** (order - 1) * jnp.ones(3, kf.dtype)
-    J = metric.J.astype(kf.dtype)
-    scale = jnp.abs(jnp.linalg.eigvalsh(0.5 * (J + J.T)))
-    return (kf.times[-1] - kf.times[0]) * jnp.sum(scale * a * a)
+    a = 10 * eps * (1 / h + w) / h ** (order - 1)
+    # The same a on every axis: Σᵢ |λᵢ(J)| a² = a² tr J for the SPD J of a
+    # metric (validated), without an eigendecomposition.
+    scale = jnp.abs(jnp.trace(metric.J.astype(kf.dtype)))
+    return (kf.times[-1] - kf.times[0]) * scale * a * a
 
 
 def rotation_problem(
