@@ -77,6 +77,28 @@ def test_demo_command(tmp_path, capsys):
     assert str(out_png) in out
 
 
+def test_demo_second_run_calls_the_stored_program(tmp_path, capsys, monkeypatch):
+    # The first run exports the demo's program into the cache; the next one
+    # calls it without tracing se3jax (demo_numbers is never called), prints
+    # the same and draws the same picture. A stored file that cannot be read
+    # is exported again.
+    cache = tmp_path / "cache"
+    assert _demo.run_demo(str(tmp_path / "a.png"), str(cache)) == 0
+    first = capsys.readouterr().out
+    (stored,) = (cache / "se3jax-exported").glob("demo-*.bin")
+    real = _demo.demo_numbers
+    monkeypatch.setattr(_demo, "demo_numbers", lambda *a: pytest.fail("traced"))
+    assert _demo.run_demo(str(tmp_path / "b.png"), str(cache)) == 0
+    second = capsys.readouterr().out
+    assert second.replace("b.png", "a.png") == first
+    assert (tmp_path / "a.png").read_bytes() == (tmp_path / "b.png").read_bytes()
+    stored.write_bytes(b"not a program")
+    monkeypatch.setattr(_demo, "demo_numbers", real)
+    assert _demo.run_demo(str(tmp_path / "c.png"), str(cache)) == 0
+    assert capsys.readouterr().out.replace("c.png", "a.png") == first
+    assert stored.read_bytes() != b"not a program"
+
+
 def test_paper_keyframes():
     kf = _demo.paper_keyframes(np.float64)
     assert kf.n == 3

@@ -17,7 +17,9 @@ Used by ``se3jax demo`` and ``scripts/figure1.py``.
 from __future__ import annotations
 
 import functools
+import hashlib
 import math
+import os
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -30,6 +32,7 @@ import se3jax as sj
 __all__ = [
     "PANELS",
     "compute_trajectories",
+    "demo_numbers",
     "figure1",
     "paper_keyframes",
     "rotation_angle",
@@ -130,7 +133,7 @@ def compute_trajectories(kf: sj.Keyframes) -> dict[str, sj.Trajectory]:
 
 def _energy_pair(traj: sj.Trajectory):
     """Energy under Park–Brockett (α = β = 1) and under the Klein form."""
-    return traj.energy(sj.ParkBrockett(1.0, 1.0)), traj.energy(sj.Klein())
+    return jnp.stack([traj.energy(sj.ParkBrockett(1.0, 1.0)), traj.energy(sj.Klein())])
 
 
 def _grid_poses(traj: sj.Trajectory, t0, t1, n: int):
@@ -148,12 +151,91 @@ def _compiled(fn, static_argnums=()):
     )
 
 
-def _energies(traj: sj.Trajectory):
-    return _compiled(_energy_pair)(traj)
-
-
 def _poses_on_grid(traj: sj.Trajectory, t0, t1, n: int):
     return _compiled(_grid_poses, 3)(traj, t0, t1, n)
+
+
+def demo_numbers(poses, times, twist_start, twist_end):
+    """Everything ``se3jax demo`` prints and draws, for keyframes given as arrays.
+
+    One program of plain arrays (what ``jax.export`` stores): the four motions
+    of :func:`compute_trajectories` and the Klein form's geodesics, with
+    ``checks="status"`` (no host callback).
+
+    Returns:
+        ``(energies, grid, ok)``: ``{key: (Park–Brockett, Klein)}`` for each
+        panel key, and ``"screw"``: the Klein geodesics' Park–Brockett energy
+        ``(1,)``; ``{key: poses (m, 4, 4)}`` on the grid of
+        :func:`sample_poses`; ``{key: bool}``, valid input and (for a solver)
+        converged.
+    """
+    kf = sj.Keyframes(poses, times, twist_start, twist_end)
+    pb, st = sj.ParkBrockett(1.0, 1.0), {"checks": "status"}
+    trajs = {
+        "geodesic": sj.geodesic_path(kf, **st),
+        "expmap": sj.expmap_spline(kf, chart="global", **st),
+        "min_accel_pb": sj.min_accel(kf, pb, samples_per_segment=8, **st),
+        "min_accel_klein": sj.min_accel(kf, sj.Klein(), samples_per_segment=8, **st),
+    }
+    energies = {key: _energy_pair(tr) for key, tr in trajs.items()}
+    energies["screw"] = sj.geodesic_path(kf, sj.Klein(), **st).energy(pb)[None]
+    n = _grid_size(N_INSTANTS)
+    grid = {key: _grid_poses(tr, times[0], times[-1], n) for key, tr in trajs.items()}
+    ok = {
+        key: tr.info["input_ok"] & jnp.all(tr.info.get("converged", True))
+        for key, tr in trajs.items()
+    }
+    return energies, grid, ok
+
+
+def _source_key(args) -> str:
+    # What an exported program depends on: se3jax's source, JAX's versions,
+    # the backend and the arguments' shapes and dtypes.
+    import jaxlib
+
+    h = hashlib.sha256()
+    root = Path(sj.__file__).parent
+    for f in sorted(root.rglob("*.py")):
+        h.update(str(f.relative_to(root)).encode() + f.read_bytes())
+    for part in (jax.__version__, jaxlib.__version__, jax.default_backend()):
+        h.update(part.encode())
+    for a in args:
+        h.update(f"{a.shape}{a.dtype}".encode())
+    return h.hexdigest()[:24]
+
+
+def _exported(cache_dir: str, args):
+    """``demo_numbers`` exported (``jax.export``), from ``cache_dir`` if it is there.
+
+    A later run calls the stored program: it neither traces nor lowers
+    se3jax, and its compile is a hit in JAX's persistent cache. None where
+    JAX cannot serialise (``flatbuffers`` missing).
+    """
+    from jax import export
+
+    path = Path(cache_dir) / "se3jax-exported" / f"demo-{_source_key(args)}.bin"
+    if path.is_file():
+        try:
+            return export.deserialize(bytearray(path.read_bytes()))
+        except Exception:  # unreadable (another JAX wrote it): export again
+            pass
+    exp = export.export(jax.jit(demo_numbers))(*args)
+    try:
+        blob = exp.serialize()
+    except ImportError:
+        return exp
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    tmp.write_bytes(blob)
+    os.replace(tmp, path)  # atomic: a concurrent run reads all or nothing
+    return exp
+
+
+def _numbers(kf: sj.Keyframes, cache_dir: str | None):
+    args = (kf.poses, kf.times, kf.twist_start, kf.twist_end)
+    fn = demo_numbers if cache_dir is None else _exported(cache_dir, args).call
+    options = sj.compiler_options(optimize=False)
+    return jax.tree.map(np.asarray, jax.jit(fn, compiler_options=options)(*args))
 
 
 def _grid_size(n_instants: int) -> int:
@@ -250,9 +332,6 @@ def figure1(
     Returns:
         the path written.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
     if n_instants < 2:
         raise ValueError(f"figure1: n_instants must be at least 2, got {n_instants}")
     known = {key for key, _ in PANELS}
@@ -263,11 +342,25 @@ def figure1(
             f"{[key for key, _ in PANELS]}"
         )
 
+    grid = {
+        key: sample_poses(tr, keyframes, n_instants)[1]
+        for key, tr in trajectories.items()
+    }
+    return _draw(path, grid, keyframes, n_instants)
+
+
+def _draw(
+    path, grid: Mapping[str, np.ndarray], keyframes: sj.Keyframes, n_instants: int
+) -> Path:
+    # Figure 1 from each motion's poses on its grid of sample_poses.
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
     key_rects = _rectangle(keyframes.poses)
-    drawn = {}
-    for key, traj in trajectories.items():
-        _, poses = sample_poses(traj, keyframes, n_instants)
-        drawn[key] = _rectangle(poses[::_SUBSTEPS]), poses[:, :2, 3]
+    drawn = {
+        key: (_rectangle(poses[::_SUBSTEPS]), poses[:, :2, 3])
+        for key, poses in grid.items()
+    }
 
     # Common limits: everything drawn on any panel, plus a margin.
     pts = np.concatenate(
@@ -340,22 +433,24 @@ def figure1(
     return path
 
 
-def run_demo(output: str) -> int:
+def run_demo(output: str, cache_dir: str | None = None) -> int:
     """Run the paper's example: print energies and θ deviations, write Figure 1.
 
     Enables float64 in JAX (a process-wide setting) before computing.
 
     Args:
         output: path of the PNG to write.
+        cache_dir: the persistent compilation cache in use (None: off); the
+            demo's program is also stored there, exported, so that a later
+            run skips tracing it.
 
     Returns:
         0 (the exit status).
     """
     jax.config.update("jax_enable_x64", True)
     kf = paper_keyframes(jnp.float64)
-    trajs = compute_trajectories(kf)
-    energies = {key: [float(e) for e in _energies(traj)] for key, traj in trajs.items()}
-    screw_pb = float(_energies(sj.geodesic_path(kf, sj.Klein()))[0])
+    energies, grid, ok = _numbers(kf, cache_dir)
+    screw_pb = float(energies.pop("screw")[0])
     na = "not yet available"
 
     print("Žefran & Kumar §5: the planar example, keyframes at t = 0, 1/2, 1")
@@ -366,7 +461,7 @@ def run_demo(output: str) -> int:
     print(header)
     print("─" * len(header))
     for key, _ in PANELS:
-        cells = [f"{e:.6g}" for e in energies[key]] if key in trajs else [na] * 2
+        cells = [f"{float(e):.6g}" for e in energies[key]] if key in grid else [na] * 2
         print(f"{_LABELS[key]:<{w}}" + "".join(f"{c:>24}" for c in cells))
     print("─" * len(header))
     print(
@@ -389,20 +484,19 @@ def run_demo(output: str) -> int:
         "every scheme\nhas this rotation (not the geodesic path, which ignores the end "
         "twists)."
     )
+    t = np.linspace(float(kf.times[0]), float(kf.times[-1]), _grid_size(N_INSTANTS))
     for key, _ in PANELS:
-        if key in trajs:
-            t, poses = sample_poses(trajs[key], kf)
-            dev = np.max(np.abs(rotation_angle(poses) - rotation_spline(kf, t)))
+        if key in grid:
+            dev = np.max(np.abs(rotation_angle(grid[key]) - rotation_spline(kf, t)))
             cell = f"{dev:.3e}"
         else:
             cell = na
         print(f"  {_LABELS[key]:<{w}}{cell:>20}")
-    for key, traj in trajs.items():
-        conv = traj.info.get("converged")
-        if conv is not None and not bool(np.all(np.asarray(conv))):
+    for key, good in ok.items():
+        if not bool(good):
             print(f"  warning: {_LABELS[key]}: the solver reports no convergence")
     print()
 
-    path = figure1(output, trajs, kf)
+    path = _draw(output, grid, kf, N_INSTANTS)
     print(f"wrote {path}")
     return 0

@@ -243,11 +243,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 0
-    enable_compilation_cache(args.no_cache)
+    cache_dir = enable_compilation_cache(args.no_cache)
     if args.command == "demo":
         from se3jax.cli._demo import run_demo
 
-        return run_demo(args.output)
+        return run_demo(args.output, cache_dir)
     return _interpolate(args, ip)
 
 
