@@ -105,7 +105,11 @@ def spline_slopes(h, d, start, end, nv):
         jnp.where(pad if r.ndim == 1 else pad[:, None], v, r)
         for r, v in zip(rows, (zero, one, zero, zero), strict=True)
     )
-    return tridiagonal_solve(lower, diag, upper, rhs)
+    # LAPACK's solver: the minimum-acceleration programs that call this load
+    # LAPACK anyway, and it compiles smaller than a scan.
+    return jax.lax.linalg.tridiagonal_solve(
+        lower.at[0].set(zero), diag, upper.at[-1].set(zero), rhs
+    )
 
 
 def hermite_acc(p0, p1, m0, m1, h):

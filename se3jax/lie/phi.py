@@ -152,6 +152,21 @@ def _leibniz(op, a, b):
     ]
 
 
+def _leibniz_cross(a, b):
+    # _leibniz(cross, a, b) with every product in one batched cross product
+    # (one kernel chain for all the terms instead of one per term).
+    pairs = [(i, k - i) for k in range(len(b)) for i in range(k + 1)]
+    if len(pairs) == 1:
+        return [cross(a[0], b[0])]
+    terms = jnp.broadcast_arrays(*[a[i] for i, _ in pairs], *[b[j] for _, j in pairs])
+    P = cross(jnp.stack(terms[: len(pairs)]), jnp.stack(terms[len(pairs) :]))
+    out, j = [], 0
+    for k in range(len(b)):
+        out.append(sum(math.comb(k, i) * P[j + i] for i in range(k + 1)))
+        j += k + 1
+    return out
+
+
 def jr_series(w: list, x: list) -> list:
     """``J_r(w(s)) x(s)`` and its derivatives along a curve (Taylor mode, by hand).
 
@@ -200,8 +215,8 @@ def jr_series(w: list, x: list) -> list:
     def mul(a, b):
         return a * b
 
-    wx = _leibniz(cross, w, x)
-    wwx = _leibniz(cross, w, wx)
+    wx = _leibniz_cross(w, x)
+    wwx = _leibniz_cross(w, wx)
     f2, f3 = _leibniz(mul, series(2), wx), _leibniz(mul, series(3), wwx)
     return [x[k] - f2[k] + f3[k] for k in range(K + 1)]
 

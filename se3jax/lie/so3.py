@@ -70,37 +70,6 @@ def so3_exp(w: Float[Array, "*b 3"]) -> Float[Array, "*b 3 3"]:
     return eye_like(w) + F[..., 0] * W + F[..., 1] * (W @ W)
 
 
-def _shepperd(R: Array) -> tuple[Array, Array, Array, Array]:
-    # Components (w, x, y, z) of the unit quaternion with w ≥ 0, each selected
-    # element-wise (a where-chain over the pivot, no argmax and gather).
-    r00, r11, r22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
-    tr = r00 + r11 + r22
-    d21 = R[..., 2, 1] - R[..., 1, 2]
-    d02 = R[..., 0, 2] - R[..., 2, 0]
-    d10 = R[..., 1, 0] - R[..., 0, 1]
-    s10 = R[..., 1, 0] + R[..., 0, 1]
-    s02 = R[..., 0, 2] + R[..., 2, 0]
-    s21 = R[..., 2, 1] + R[..., 1, 2]
-    # Pivot i is 4q_i² (scaled); candidate row i is 4 q_i q.
-    pivots = (1 + tr, 1 + 2 * r00 - tr, 1 + 2 * r11 - tr, 1 + 2 * r22 - tr)
-    rows = (
-        (pivots[0], d21, d02, d10),
-        (d21, pivots[1], s10, s02),
-        (d02, s10, pivots[2], s21),
-        (d10, s02, s21, pivots[3]),
-    )
-    piv, q = pivots[0], rows[0]
-    for i in (1, 2, 3):  # the first largest pivot, as argmax
-        take = pivots[i] > piv
-        piv = jnp.where(take, pivots[i], piv)
-        q = tuple(
-            jnp.where(take, new, old) for new, old in zip(rows[i], q, strict=True)
-        )
-    scale = 1 / (2 * jnp.sqrt(jnp.maximum(piv, jnp.finfo(R.dtype).tiny)))
-    scale = jnp.where(q[0] < 0, -scale, scale)
-    return tuple(c * scale for c in q)
-
-
 def quat_from_matrix(R: Float[Array, "*b 3 3"]) -> Float[Array, "*b 4"]:
     """Unit quaternion ``(w, x, y, z)`` with ``w ≥ 0`` of a rotation matrix.
 
@@ -109,7 +78,32 @@ def quat_from_matrix(R: Float[Array, "*b 3 3"]) -> Float[Array, "*b 4"]:
     ≥ 1. The other three are evaluated with a clamped square root so that their
     (discarded) derivatives stay finite.
     """
-    return jnp.stack(_shepperd(R), -1)
+    r00, r11, r22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    tr = r00 + r11 + r22
+    d21 = R[..., 2, 1] - R[..., 1, 2]
+    d02 = R[..., 0, 2] - R[..., 2, 0]
+    d10 = R[..., 1, 0] - R[..., 0, 1]
+    s10 = R[..., 1, 0] + R[..., 0, 1]
+    s02 = R[..., 0, 2] + R[..., 2, 0]
+    s21 = R[..., 2, 1] + R[..., 1, 2]
+    pivots = jnp.stack(
+        [1 + tr, 1 + 2 * r00 - tr, 1 + 2 * r11 - tr, 1 + 2 * r22 - tr], -1
+    )
+    # Each candidate is (4q_i²) scaled: q = candidate / (2 sqrt(pivot)).
+    cand = jnp.stack(
+        [
+            jnp.stack([1 + tr, d21, d02, d10], -1),
+            jnp.stack([d21, 1 + 2 * r00 - tr, s10, s02], -1),
+            jnp.stack([d02, s10, 1 + 2 * r11 - tr, s21], -1),
+            jnp.stack([d10, s02, s21, 1 + 2 * r22 - tr], -1),
+        ],
+        -2,
+    )
+    k = jnp.argmax(pivots, axis=-1)
+    piv = jnp.take_along_axis(pivots, k[..., None], axis=-1)
+    row = jnp.take_along_axis(cand, k[..., None, None], axis=-2)[..., 0, :]
+    q = row / (2 * jnp.sqrt(jnp.maximum(piv, jnp.finfo(R.dtype).tiny)))
+    return jnp.where(q[..., :1] < 0, -q, q)
 
 
 def so3_log(R: Float[Array, "*b 3 3"]) -> Float[Array, "*b 3"]:
@@ -118,26 +112,7 @@ def so3_log(R: Float[Array, "*b 3 3"]) -> Float[Array, "*b 3"]:
     At exactly θ = π both ±ω are logarithms; the sign follows the quaternion
     with ``q_w ≥ 0`` (at ``q_w = 0`` the one Shepperd's branch returns).
     """
-    qw, qx, qy, qz = _shepperd(R)
-    f = _log_factor(qw, qx * qx + qy * qy + qz * qz)
-    return jnp.stack([f * qx, f * qy, f * qz], -1)
-
-
-def _log_factor(qw: Array, n2: Array) -> Array:
-    # 2 atan2(n, w) / n for a unit quaternion with w ≥ 0 and |q_v|² = n2;
-    # near n = 0, atan(x)/x = Σ (−x²)^k/(2k+1) with x = n / w (w ≈ 1 there).
-    # atan2(n, w)/n itself has no cancellation; only its derivatives lose
-    # eps/n², hence a smaller switch-over than the other coefficients.
-    thr = 0.03 if jnp.finfo(qw.dtype).bits >= 64 else 0.3
-    small = n2 < thr * thr
-    n_safe = jnp.sqrt(jnp.where(small, jnp.ones_like(n2), n2))
-    w_safe = jnp.where(small, qw, jnp.ones_like(qw))
-    direct = 2 * jnp.arctan2(n_safe, qw) / n_safe
-    x2 = n2 / jnp.where(small, w_safe * w_safe, jnp.ones_like(qw))
-    series = (2 / w_safe) * (
-        1 + x2 * (-1 / 3 + x2 * (1 / 5 + x2 * (-1 / 7 + x2 * (1 / 9 - x2 / 11))))
-    )
-    return jnp.where(small, series, direct)
+    return quat_log(quat_from_matrix(R))
 
 
 def quat_log(q: Float[Array, "*b 4"]) -> Float[Array, "*b 3"]:
@@ -147,8 +122,23 @@ def quat_log(q: Float[Array, "*b 4"]) -> Float[Array, "*b 3"]:
     Grad-safe at the identity (a series branch) and up to π.
     """
     q = jnp.where(q[..., :1] < 0, -q, q)
-    qv = q[..., 1:]
-    return _log_factor(q[..., 0], sq_norm(qv))[..., None] * qv
+    qw, qv = q[..., 0], q[..., 1:]
+    n2 = sq_norm(qv)
+    # ω = (2 atan2(n, w) / n) q_v; near n = 0 use atan(x)/x = Σ (−x²)^k/(2k+1)
+    # with x = n / w (w ≈ 1 there).
+    # atan2(n, w)/n itself has no cancellation; only its derivatives lose
+    # eps/n², hence a smaller switch-over than the other coefficients.
+    thr = 0.03 if jnp.finfo(q.dtype).bits >= 64 else 0.3
+    small = n2 < thr * thr
+    n_safe = jnp.sqrt(jnp.where(small, jnp.ones_like(n2), n2))
+    w_safe = jnp.where(small, qw, jnp.ones_like(qw))
+    direct = 2 * jnp.arctan2(n_safe, qw) / n_safe
+    x2 = n2 / jnp.where(small, w_safe * w_safe, jnp.ones_like(qw))
+    series = (2 / w_safe) * (
+        1 + x2 * (-1 / 3 + x2 * (1 / 5 + x2 * (-1 / 7 + x2 * (1 / 9 - x2 / 11))))
+    )
+    f = jnp.where(small, series, direct)
+    return f[..., None] * qv
 
 
 def quat_exp(w: Float[Array, "*b 3"]) -> Float[Array, "*b 4"]:
