@@ -37,7 +37,7 @@ PROGRAMS = {
         "sj.min_jerk(kf, decouple=False).pose(ts)",
     ),
     "klein": (
-        "`sj.min_jerk(kf, sj.Klein())` (split, Newton)",
+        "`sj.min_jerk(kf, sj.Klein())` (split, Gauss–Newton)",
         10.0,
         "sj.min_jerk(kf, sj.Klein()).pose(ts)",
     ),

@@ -251,7 +251,10 @@ def test_klein_is_bi_invariant_and_stationary():
     assert tr.method == "min_jerk-split"
     G = sj.lie.exp(jnp.asarray([0.4, -1.0, 0.3, 2.0, -1.0, 0.5]))
     H = sj.lie.exp(jnp.asarray([-0.2, 0.5, 0.7, 0.3, 1.0, -0.4]))
-    moved = sj.min_jerk(_transformed(kf, G, H), sj.Klein())
+    # The moved set by Newton's method (the default is Gauss–Newton on the
+    # rotation): the same stationary curve.
+    moved = sj.min_jerk(_transformed(kf, G, H), sj.Klein(), solver="newton")
+    assert moved.result == sj.RESULTS.successful
     ts = jnp.linspace(kf.times[0], kf.times[-1], 57)
     np.testing.assert_allclose(moved.pose(ts), G @ tr.pose(ts) @ H, atol=1e-8)
     # The dual solve's curve is stationary for the coupled discrete Klein energy

@@ -78,8 +78,9 @@ def min_jerk(
         scheme: ``"septic"`` (Lie-group degree-7 Hermite elements, C³, 24
             variables per node; the only one).
         samples_per_segment: steps per keyframe interval (static; default 2).
-        solver: ``"gauss-newton"`` (default), ``"newton"`` (exact banded
-            Hessian; default for an indefinite metric), ``"lbfgs"`` or
+        solver: ``"gauss-newton"`` (default; under the decoupled Klein
+            form, for its rotation), ``"newton"`` (exact banded Hessian;
+            default for an indefinite metric solved coupled), ``"lbfgs"`` or
             ``"jaxopt-lm"``, as for :func:`se3jax.min_accel`.
         decouple: solve a product metric (``ParkBrockett``,
             ``LeftInvariant.product(J, β)``) split (static): the position is
@@ -147,7 +148,10 @@ def min_jerk(
     dual = dual and bool(decouple)
     indefinite = isinstance(metric, Klein) or metric.definite is False
     if solver is None:
-        solver = "newton" if indefinite else "gauss-newton"
+        # Decoupled, the Klein form's rotation is Park–Brockett's minimisation:
+        # Gauss–Newton and one exact septic Hessian (for the translation)
+        # compile and run faster than Newton's loop over those Hessians.
+        solver = "newton" if indefinite and not dual else "gauss-newton"
     if solver not in SOLVERS:
         raise ValueError(f"min_jerk: solver must be one of {SOLVERS}, got {solver!r}")
     check_metric(metric, solver, dual, "min_jerk")
