@@ -1,7 +1,8 @@
 """First-call latency: what a user waits for before the first answer.
 
 Usage: python scripts/benchmark_latency.py [--out BENCHMARKS.md] [--only NAME,...]
-       [--label LABEL] [--root CHECKOUT] [--repeat N] [--print]
+       [--label LABEL] [--root CHECKOUT] [--repeat N] [--append] [--ir]
+       [--hot B [--hot-reps R]] [--store FILE] [--print]
 
 Each program runs in a fresh Python process with JAX's persistent compilation
 cache off and float64 on. The latency is the first call (trace, lowering, XLA
@@ -15,7 +16,10 @@ section gets one column per ``--label`` (rows of earlier labels are kept, so
 a before/after pair measured in one sitting sits side by side). With ``--ir`` each program also runs once more
 with XLA's dumps on, and the lines of unoptimised LLVM IR it generated are
 counted: a measure of the machine code XLA compiles that, unlike the
-latency, does not depend on the machine's load.
+latency, does not depend on the machine's load. With ``--hot B`` the label
+also gets the hot path's run time: ``jit(vmap(min_accel))`` on a batch of B,
+called again and again once compiled, with its iteration counts and answers
+(which compile-time work must leave unchanged).
 """
 
 from __future__ import annotations
@@ -79,9 +83,14 @@ PROGRAMS = {
     ),
 }
 
+# (Earlier checkouts kept the command line in se3jax._cli.)
 DEMO = (
-    "import sys\n"
-    "from se3jax.cli import main\n"
+    "import os, sys\n"
+    "import se3jax\n"
+    "if os.path.isdir(os.path.join(os.path.dirname(se3jax.__file__), 'cli')):\n"
+    "    from se3jax.cli import main\n"
+    "else:\n"
+    "    from se3jax._cli import main\n"
     "sys.exit(main(['demo', '--output', 'figure1.png']))"
 )
 
@@ -121,6 +130,69 @@ for _ in range(2):
     out.append(time.perf_counter() - t)
 print("RESULT", out[0], out[1])
 """
+
+
+# The hot path: a batch solved again and again once compiled (run time, the
+# iterations and answers that must not change).
+HOT = r"""
+import os, sys, time, statistics
+os.environ["JAX_ENABLE_COMPILATION_CACHE"] = "false"
+sys.path.insert(0, {tests!r})
+import jax
+jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_enable_compilation_cache", False)
+import jax.numpy as jnp
+import se3jax as sj
+from helpers import random_keyframes
+kfb = jax.tree.map(
+    lambda *xs: jnp.stack(xs), *[random_keyframes(i, n=5) for i in range({batch})]
+)
+def one(k):
+    t = sj.min_accel(k, samples_per_segment=4, certify=False{kw})
+    ts = jnp.linspace(k.times[0], k.times[-1], 100)
+    return t.pose(ts), t.info["iterations"], t.info["energy"]
+F = jax.jit(jax.vmap(one), compiler_options=sj.compiler_options())
+P, it, e = jax.block_until_ready(F(kfb))
+times = []
+for _ in range({reps}):
+    t = time.perf_counter()
+    jax.block_until_ready(F(kfb))
+    times.append(time.perf_counter() - t)
+print("HOT", statistics.median(times), int(it.sum()), int(it.max()),
+      repr(float(e.sum())), repr(float(jnp.abs(P).sum())))
+"""
+
+
+def hot_path(root: str, batch: int = 64, reps: int = 25, coupled=False) -> dict:
+    """Median run time in s of the hot path (``HOT``) in a fresh process, its answers.
+
+    ``coupled``: the solve with ``decouple=False`` (the coupled SE(3) problem
+    that Park–Brockett's split replaced as the default).
+    """
+    code = HOT.format(
+        tests=os.path.join(HERE, "..", "tests"),
+        batch=batch,
+        reps=reps,
+        kw=", decouple=False" if coupled else "",
+    )
+    env = dict(os.environ, PYTHONPATH=root)
+    env.pop("XLA_FLAGS", None)
+    env["JAX_PLATFORMS"] = env.get("JAX_PLATFORMS", "cpu")
+    p = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=root
+    )
+    m = re.search(r"HOT (\S+) (\S+) (\S+) (\S+) (\S+)", p.stdout)
+    if p.returncode or m is None:
+        raise RuntimeError(f"hot path failed:\n{p.stdout}\n{p.stderr[-3000:]}")
+    return {
+        "samples": [float(m.group(1))],
+        "batch": batch,
+        "reps": reps,
+        "iterations": int(m.group(2)),
+        "max_iterations": int(m.group(3)),
+        "energy": float(m.group(4)),
+        "poses": float(m.group(5)),
+    }
 
 
 def _child(name: str, root: str, xla_flags: str | None = None):
@@ -224,6 +296,23 @@ def main(argv=None):
         "them: alternate two --root/--label pairs with it to interleave a "
         "before/after comparison",
     )
+    ap.add_argument(
+        "--hot",
+        type=int,
+        default=0,
+        metavar="B",
+        help="also time the hot path (jit(vmap(min_accel)), certify=False, "
+        "n = 5, m = 4) on a batch of B (64 for the issue's figure)",
+    )
+    ap.add_argument(
+        "--hot-reps", type=int, default=25, help="timed hot-path calls (median)"
+    )
+    ap.add_argument(
+        "--hot-coupled",
+        action="store_true",
+        help="with --hot: also the coupled solve (decouple=False), the like for "
+        "like of a checkout from before Park–Brockett's split",
+    )
     args = ap.parse_args(argv)
     root = os.path.abspath(args.root)
     results = {}
@@ -241,6 +330,15 @@ def main(argv=None):
             f"{name:10s} latency {lat:7.2f} s   run {run * 1e3:8.1f} ms{extra}",
             flush=True,
         )
+    for key, coupled in (("hot", False), ("hot_coupled", True)):
+        if not args.hot or (coupled and not args.hot_coupled):
+            continue
+        results[key] = h = hot_path(root, args.hot, args.hot_reps, coupled)
+        print(
+            f"{key:11s} run {h['samples'][0] * 1e3:8.1f} ms   iterations "
+            f"{h['iterations']} (max {h['max_iterations']})   energy {h['energy']!r}",
+            flush=True,
+        )
     if args.print:
         return
     store = args.store
@@ -255,7 +353,8 @@ def main(argv=None):
             old = entry.get(name)
             if args.append and old:
                 r["samples"] = old["samples"] + r["samples"]
-                r["ir"] = r["ir"] if r["ir"] is not None else old.get("ir")
+                if "ir" in r:
+                    r["ir"] = r["ir"] if r["ir"] is not None else old.get("ir")
             entry[name] = r
         table[args.label] = entry
     with open(store, "w") as f:
@@ -297,7 +396,8 @@ def main(argv=None):
         lines.append(f"| {desc} | ≤ {limit} s | " + " | ".join(cells) + " |")
     body = (
         f"Machine: {machine()}.\n\nCommand: `python scripts/benchmark_latency.py "
-        "--label LABEL [--repeat N] [--append] [--ir]`, one fresh process per "
+        "--label LABEL [--repeat N] [--append] [--ir] [--hot B [--hot-coupled]]`, "
+        "one fresh process per "
         "sample, no persistent cache; the median of n samples (n = 1 where not "
         "shown). Latency = first call − second call. IR lines: unoptimised LLVM "
         "IR that XLA generated for the first call (a second process with XLA's "
@@ -307,6 +407,34 @@ def main(argv=None):
         "sitting, their samples interleaved with `--append` (`--root` a "
         "worktree for an earlier commit).\n\n" + "\n".join(lines)
     )
+    hot = [
+        (lab, call, table[lab][key])
+        for lab in labels
+        for key, call in (("hot", "default"), ("hot_coupled", "`decouple=False`"))
+        if key in table[lab]
+    ]
+    if hot:
+        h0 = hot[0][2]
+        body += (
+            f"\n\nHot path (`--hot {h0['batch']}`): `jax.jit(jax.vmap(f), "
+            "compiler_options=sj.compiler_options())` with f the solve "
+            "`sj.min_accel(k, samples_per_segment=4, certify=False)` (and with "
+            "`decouple=False`, the coupled SE(3) solve) and 100 poses, on "
+            f"B = {h0['batch']} random sets (n = 5, end twists), in a fresh "
+            f"process: the median of {h0['reps']} calls after the first (the "
+            "median over processes where n > 1), the Gauss–Newton iterations "
+            "summed over the batch and their largest, and the sums of the "
+            "energies and of the sampled poses' absolute entries (the "
+            "answers).\n\n| label | solve | run (ms) | iterations (total / max) "
+            "| Σ energy | Σ abs(poses) |\n|---|---|---|---|---|---|\n"
+            + "\n".join(
+                f"| {lab} | {call} | {statistics.median(h['samples']) * 1e3:.1f}"
+                + (f" (n = {len(h['samples'])})" if len(h["samples"]) > 1 else "")
+                + f" | {h['iterations']} / {h['max_iterations']} | "
+                f"{h['energy']:.10g} | {h['poses']:.10g} |"
+                for lab, call, h in hot
+            )
+        )
     write_section(args.out, TITLE, body)
 
 

@@ -58,8 +58,15 @@ def test_latency_benchmark_writes_its_section(tmp_path):
     load("benchmark_latency").main([*args, "--label", "one"])
     load("benchmark_latency").main([*args, "--label", "two"])
     # A second sample of "one", interleaved after "two": the cell shows the median.
-    load("benchmark_latency").main([*args, "--label", "one", "--append"])
+    load("benchmark_latency").main(
+        [*args, "--label", "one", "--append", "--hot", "2", "--hot-reps", "1"]
+    )
     text = out.read_text()
+    (hot,) = [r for r in text.splitlines() if r.startswith("| one | default |")]
+    run, iterations, energy = (c.strip() for c in hot.split("|")[3:6])
+    assert float(run) > 0 and float(energy) > 0, hot
+    total, largest = (int(x) for x in iterations.split(" / "))
+    assert 2 <= total <= 2 * largest, hot
     assert "## First-call latency" in text and "Machine:" in text
     local = "| `sj.expmap_spline(kf, chart='local')`"
     (row,) = [r for r in text.splitlines() if r.startswith(local)]
