@@ -12,8 +12,9 @@ twists): ``sj.min_accel(kf)`` with its defaults, Klein (Newton), ``jax.grad``
 of a loss through ``min_accel``, ``jax.jit(jax.vmap(sj.min_accel))`` at
 B = 64, ``sj.expmap_spline`` in both charts, and ``se3jax demo`` (two whole
 processes on an empty persistent cache: the first run and the second). The
-section gets one column per ``--label`` (rows of earlier labels are kept, so
-a before/after pair measured in one sitting sits side by side). With ``--ir`` each program also runs once more
+section gets one column per ``--label`` (what is not measured again is kept:
+other labels and a label's other programs, so a before/after pair measured
+in one sitting sits side by side). With ``--ir`` each program also runs once more
 with XLA's dumps on, and the lines of unoptimised LLVM IR it generated are
 counted: a measure of the machine code XLA compiles that, unlike the
 latency, does not depend on the machine's load. With ``--hot B`` the label
@@ -94,8 +95,9 @@ DEMO = (
     "sys.exit(main(['demo', '--output', 'figure1.png']))"
 )
 
-CHILD = r"""
-import os, sys, time
+# Every child: no persistent cache, float64, the tests' keyframe generator.
+PREAMBLE = r"""
+import os, sys, time, statistics
 os.environ["JAX_ENABLE_COMPILATION_CACHE"] = "false"
 sys.path.insert(0, {tests!r})
 import jax
@@ -104,6 +106,11 @@ jax.config.update("jax_enable_compilation_cache", False)
 import jax.numpy as jnp
 import se3jax as sj
 from helpers import random_keyframes
+"""
+
+CHILD = (
+    PREAMBLE
+    + r"""
 kf = random_keyframes(0, n=5)
 kfb = jax.tree.map(lambda *xs: jnp.stack(xs), *[random_keyframes(i, n=5) for i in range(64)])
 ts = jnp.linspace(kf.times[0], kf.times[-1], 100)
@@ -130,20 +137,14 @@ for _ in range(2):
     out.append(time.perf_counter() - t)
 print("RESULT", out[0], out[1])
 """
+)
 
 
 # The hot path: a batch solved again and again once compiled (run time, the
 # iterations and answers that must not change).
-HOT = r"""
-import os, sys, time, statistics
-os.environ["JAX_ENABLE_COMPILATION_CACHE"] = "false"
-sys.path.insert(0, {tests!r})
-import jax
-jax.config.update("jax_enable_x64", True)
-jax.config.update("jax_enable_compilation_cache", False)
-import jax.numpy as jnp
-import se3jax as sj
-from helpers import random_keyframes
+HOT = (
+    PREAMBLE
+    + r"""
 kfb = jax.tree.map(
     lambda *xs: jnp.stack(xs), *[random_keyframes(i, n=5) for i in range({batch})]
 )
@@ -161,6 +162,7 @@ for _ in range({reps}):
 print("HOT", statistics.median(times), int(it.sum()), int(it.max()),
       repr(float(e.sum())), repr(float(jnp.abs(P).sum())))
 """
+)
 
 
 def hot_path(root: str, batch: int = 64, reps: int = 25, coupled=False) -> dict:
@@ -175,15 +177,7 @@ def hot_path(root: str, batch: int = 64, reps: int = 25, coupled=False) -> dict:
         reps=reps,
         kw=", decouple=False" if coupled else "",
     )
-    env = dict(os.environ, PYTHONPATH=root)
-    env.pop("XLA_FLAGS", None)
-    env["JAX_PLATFORMS"] = env.get("JAX_PLATFORMS", "cpu")
-    p = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=root
-    )
-    m = re.search(r"HOT (\S+) (\S+) (\S+) (\S+) (\S+)", p.stdout)
-    if p.returncode or m is None:
-        raise RuntimeError(f"hot path failed:\n{p.stdout}\n{p.stderr[-3000:]}")
+    m = _run(code, root, "HOT", 5, "hot path")
     return {
         "samples": [float(m.group(1))],
         "batch": batch,
@@ -199,9 +193,8 @@ def _child(name: str, root: str, xla_flags: str | None = None):
     return child_times(PROGRAMS[name][2], root, name, xla_flags)
 
 
-def child_times(call: str, root: str, name: str = "", xla_flags: str | None = None):
-    """``(first, second)`` call times in s of ``call`` in a fresh process (``CHILD``)."""
-    code = CHILD.format(tests=os.path.join(HERE, "..", "tests"), code=call)
+def _run(code: str, root: str, tag: str, n: int, name: str, xla_flags=None):
+    """Run ``code`` in a fresh process on ``root``'s se3jax; its line ``tag x1 … xn``."""
     env = dict(os.environ)
     env.pop("XLA_FLAGS", None)
     if xla_flags:
@@ -211,9 +204,16 @@ def child_times(call: str, root: str, name: str = "", xla_flags: str | None = No
     p = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=root
     )
-    m = re.search(r"RESULT (\S+) (\S+)", p.stdout)
+    m = re.search(tag + r" (\S+)" * n, p.stdout)
     if p.returncode or m is None:
         raise RuntimeError(f"{name} failed:\n{p.stdout}\n{p.stderr[-3000:]}")
+    return m
+
+
+def child_times(call: str, root: str, name: str = "", xla_flags: str | None = None):
+    """``(first, second)`` call times in s of ``call`` in a fresh process (``CHILD``)."""
+    code = CHILD.format(tests=os.path.join(HERE, "..", "tests"), code=call)
+    m = _run(code, root, "RESULT", 2, name, xla_flags)
     return float(m.group(1)), float(m.group(2))
 
 
@@ -261,6 +261,19 @@ def ir_lines(name: str, root: str) -> int:
             with open(f) as fh:
                 total += sum(1 for _ in fh)
     return total
+
+
+def _pool_hot(name: str, old: dict, new: dict) -> None:
+    """Check that hot-path samples can be pooled; flag answers that moved."""
+    if (old["batch"], old["reps"]) != (new["batch"], new["reps"]):
+        raise SystemExit(
+            f"{name}: the stored samples have B = {old['batch']}, {old['reps']} calls; "
+            f"these B = {new['batch']}, {new['reps']} (use another --label)"
+        )
+    same = old["iterations"] == new["iterations"] and all(
+        abs(old[k] - new[k]) <= 1e-12 * abs(old[k]) for k in ("energy", "poses")
+    )
+    new["answers_differ"] = old.get("answers_differ", False) or not same
 
 
 def main(argv=None):
@@ -347,16 +360,16 @@ def main(argv=None):
             table = json.load(f)
     except (OSError, ValueError):
         table = {}
-    if results:
-        entry = table.setdefault(args.label, {}) if args.append else {}
-        for name, r in results.items():
-            old = entry.get(name)
-            if args.append and old:
-                r["samples"] = old["samples"] + r["samples"]
-                if "ir" in r:
-                    r["ir"] = r["ir"] if r["ir"] is not None else old.get("ir")
-            entry[name] = r
-        table[args.label] = entry
+    entry = table.setdefault(args.label, {}) if results else None
+    for name, r in results.items():
+        old = entry.get(name)
+        if args.append and old:
+            if name.startswith("hot"):
+                _pool_hot(name, old, r)
+            r["samples"] = old["samples"] + r["samples"]
+            if "ir" in r:
+                r["ir"] = r["ir"] if r["ir"] is not None else old.get("ir")
+        entry[name] = r
     with open(store, "w") as f:
         json.dump(table, f, indent=1)
     sys.path.insert(0, HERE)
@@ -414,24 +427,31 @@ def main(argv=None):
         if key in table[lab]
     ]
     if hot:
-        h0 = hot[0][2]
         body += (
-            f"\n\nHot path (`--hot {h0['batch']}`): `jax.jit(jax.vmap(f), "
+            "\n\nHot path (`--hot B`): `jax.jit(jax.vmap(f), "
             "compiler_options=sj.compiler_options())` with f the solve "
             "`sj.min_accel(k, samples_per_segment=4, certify=False)` (and with "
-            "`decouple=False`, the coupled SE(3) solve) and 100 poses, on "
-            f"B = {h0['batch']} random sets (n = 5, end twists), in a fresh "
-            f"process: the median of {h0['reps']} calls after the first (the "
-            "median over processes where n > 1), the Gauss–Newton iterations "
-            "summed over the batch and their largest, and the sums of the "
-            "energies and of the sampled poses' absolute entries (the "
-            "answers).\n\n| label | solve | run (ms) | iterations (total / max) "
-            "| Σ energy | Σ abs(poses) |\n|---|---|---|---|---|---|\n"
+            "`decouple=False`, the coupled SE(3) solve) and 100 poses, on B "
+            "random sets (n = 5, end twists), in a fresh process: the median "
+            "of the timed calls after the first (the median over processes "
+            "where n > 1), the Gauss–Newton iterations summed over the batch "
+            "and their largest, and the sums of the energies and of the "
+            "sampled poses' absolute entries (the answers; flagged where "
+            "they differ between a label's processes).\n\n"
+            "| label | solve | B / calls | run (ms) | iterations (total / max) "
+            "| Σ energy | Σ abs(poses) |\n|---|---|---|---|---|---|---|\n"
             + "\n".join(
-                f"| {lab} | {call} | {statistics.median(h['samples']) * 1e3:.1f}"
+                f"| {lab} | {call} | {h['batch']} / {h['reps']} | "
+                f"{statistics.median(h['samples']) * 1e3:.1f}"
                 + (f" (n = {len(h['samples'])})" if len(h["samples"]) > 1 else "")
                 + f" | {h['iterations']} / {h['max_iterations']} | "
-                f"{h['energy']:.10g} | {h['poses']:.10g} |"
+                f"{h['energy']:.10g} | {h['poses']:.10g}"
+                + (
+                    " (answers differ between processes)"
+                    if h.get("answers_differ")
+                    else ""
+                )
+                + " |"
                 for lab, call, h in hot
             )
         )

@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -81,8 +82,11 @@ def test_demo_second_run_calls_the_stored_program(tmp_path, capsys, monkeypatch)
     # The first run exports the demo's program into the cache; the next one
     # calls it without tracing se3jax (demo_numbers is never called), prints
     # the same and draws the same picture. A stored file that cannot be read
-    # is exported again.
+    # is exported again; one stored for other sources is removed.
     cache = tmp_path / "cache"
+    stale = cache / "se3jax-exported" / "demo-0.bin"
+    stale.parent.mkdir(parents=True)
+    stale.write_bytes(b"another version's program")
     assert _demo.run_demo(str(tmp_path / "a.png"), str(cache)) == 0
     first = capsys.readouterr().out
     (stored,) = (cache / "se3jax-exported").glob("demo-*.bin")
@@ -97,6 +101,17 @@ def test_demo_second_run_calls_the_stored_program(tmp_path, capsys, monkeypatch)
     assert _demo.run_demo(str(tmp_path / "c.png"), str(cache)) == 0
     assert capsys.readouterr().out.replace("c.png", "a.png") == first
     assert stored.read_bytes() != b"not a program"
+
+    # Where the program cannot be exported or stored, the demo runs without it.
+    def refuse(*args, **kwargs):
+        raise OSError("read-only cache")
+
+    monkeypatch.setattr(jax.export, "export", refuse)
+    stored.unlink()
+    kf = _demo.paper_keyframes()
+    args = (kf.poses, kf.times, kf.twist_start, kf.twist_end)
+    assert _demo._exported(str(cache), args) is real
+    assert not list((cache / "se3jax-exported").iterdir())
 
 
 def test_paper_keyframes():

@@ -63,10 +63,28 @@ def test_latency_benchmark_writes_its_section(tmp_path):
     )
     text = out.read_text()
     (hot,) = [r for r in text.splitlines() if r.startswith("| one | default |")]
-    run, iterations, energy = (c.strip() for c in hot.split("|")[3:6])
-    assert float(run) > 0 and float(energy) > 0, hot
+    sizes, run, iterations, energy = (c.strip() for c in hot.split("|")[3:7])
+    assert sizes == "2 / 1" and float(run) > 0, hot
     total, largest = (int(x) for x in iterations.split(" / "))
     assert 2 <= total <= 2 * largest, hot
+    # The answers are the solves': the same sets solved here, eagerly.
+    from helpers import random_keyframes
+
+    import se3jax as sj
+
+    mine = [
+        sj.min_accel(random_keyframes(i, n=5), samples_per_segment=4) for i in (0, 1)
+    ]
+    want = sum(float(tr.info["energy"]) for tr in mine)
+    assert abs(float(energy) - want) <= 1e-8 * want, (energy, want)
+    # Samples of another batch size or call count are not pooled with these.
+    mod = load("benchmark_latency")
+    h = {"batch": 2, "reps": 1, "iterations": 9, "energy": 1.0, "poses": 2.0}
+    with pytest.raises(SystemExit, match="B = 2"):
+        mod._pool_hot("hot", h, {**h, "batch": 4})
+    moved = {**h, "energy": 1.5}
+    mod._pool_hot("hot", h, moved)
+    assert moved["answers_differ"]
     assert "## First-call latency" in text and "Machine:" in text
     local = "| `sj.expmap_spline(kf, chart='local')`"
     (row,) = [r for r in text.splitlines() if r.startswith(local)]

@@ -1,10 +1,9 @@
 """Small solves written in JAX operations, without LAPACK.
 
 On CPU every LAPACK call lowers to a custom call whose first use in a process
-loads SciPy's LAPACK (``jaxlib`` takes its routines from ``scipy.linalg``),
-about a third of a second before anything is compiled. The exp-map spline
-needs only a tridiagonal solve and ``d x d`` pivot solves, so it uses these
-and stays free of LAPACK.
+loads SciPy's LAPACK (``jaxlib`` takes its routines from ``scipy.linalg``)
+before anything is compiled. The exp-map spline needs only a tridiagonal
+solve and ``d x d`` pivot solves, so it uses these and stays free of LAPACK.
 """
 
 from __future__ import annotations
@@ -40,7 +39,9 @@ def tridiagonal_solve(
     Raises:
         ValueError: the diagonals and ``rhs`` disagree in length.
     """
-    n = rhs.shape[0]
+    dt = jnp.result_type(lower, diag, upper, rhs)
+    lower, diag, upper, rhs = (jnp.asarray(x, dt) for x in (lower, diag, upper, rhs))
+    n = rhs.shape[0] if rhs.ndim else -1
     if not (lower.shape == diag.shape == upper.shape == (n,)) or rhs.ndim != 2:
         raise ValueError(
             "tridiagonal_solve: expected diagonals (n,) and rhs (n, k); got "
@@ -74,15 +75,20 @@ def pivoted_solve(
 ) -> Float[Array, "d k"]:
     """``A⁻¹B`` by Gauss–Jordan elimination with partial pivoting, for a small static d.
 
-    A loop over the d columns (row exchanges as selects). For the ``d x d`` pivots of a block-tridiagonal solve
-    (d = 6): cheaper to compile than a LAPACK call, and no LAPACK to load.
+    A loop over the d columns (row exchanges as selects). For the ``d x d``
+    pivots of a block-tridiagonal solve (d = 6): cheaper to compile than a
+    LAPACK call, and no LAPACK to load.
 
     Args:
         A: ``(d, d)`` non-singular matrix.
         B: ``(d, k)`` right-hand sides.
 
     Returns:
-        ``(d, k)``; non-finite where A is singular.
+        ``(d, k)``; non-finite where A is exactly singular, finite but
+        meaningless where it is singular to working precision.
+
+    Raises:
+        ValueError: A is not square or B's rows differ from A's.
     """
     d = A.shape[0]
     if A.shape != (d, d) or B.ndim != 2 or B.shape[0] != d:

@@ -593,12 +593,13 @@ def min_accel(
         need_spd=solver in MINIMISERS and not dual,
         solver=solver,
     )
+    tier = eager_tier(call_size(kf, m))
     if decouple and not dual:
         from se3jax._methods.split import jitted_split
 
-        solve, kw = jitted_split(eager_tier(call_size(kf, m))), {"scheme_name": scheme}
+        solve, kw = jitted_split(tier), {"scheme_name": scheme}
     else:
-        solve = jitted_solve(eager_tier(call_size(kf, m)))
+        solve = jitted_solve(tier)
         kw = {"scheme_name": scheme, "dual": dual}
     traj = solve(
         kf,

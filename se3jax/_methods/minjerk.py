@@ -174,10 +174,11 @@ def min_jerk(
         solver=solver,
         jerk=True,
     )
+    tier = eager_tier(call_size(kf, m))
     if decouple and not dual:
-        solve, kw = jitted_split(eager_tier(call_size(kf, m))), {}
+        solve, kw = jitted_split(tier), {}
     else:
-        solve, kw = jitted_solve(eager_tier(call_size(kf, m))), {"dual": dual}
+        solve, kw = jitted_solve(tier), {"dual": dual}
     traj = solve(
         kf,
         metric,

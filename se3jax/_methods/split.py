@@ -195,9 +195,11 @@ def _rounding_energy(kf, metric: RotationMetric, t_nodes, order: int = 2):
     tw = [jnp.abs(x[:3]) for x in (kf.twist_start, kf.twist_end) if x is not None]
     w = jnp.max(jnp.stack(tw)) if tw else 0.0
     a = 10 * eps * (1 / h + w) / h ** (order - 1)
-    # The same a on every axis: Σᵢ |λᵢ(J)| a² = a² tr J for the SPD J of a
-    # metric (validated), without an eigendecomposition.
-    scale = jnp.abs(jnp.trace(metric.J.astype(kf.dtype)))
+    # The same a on every axis: a² Σᵢ |λᵢ(J)|, which is tr J for an SPD J.
+    # Without an eigendecomposition: max(|tr J|, |J|_F) is tr J then, and
+    # within √3 of Σᵢ |λᵢ| for the indefinite J that Newton accepts.
+    J = metric.J.astype(kf.dtype)
+    scale = jnp.maximum(jnp.abs(jnp.trace(J)), jnp.sqrt(jnp.sum(J * J)))
     return (kf.times[-1] - kf.times[0]) * scale * a * a
 
 
@@ -350,7 +352,7 @@ def _solve_split_impl(
 
 @functools.cache
 def jitted_split(tier: str | None = None):
-    """The decoupled solve, jitted (see ``minaccel.jitted_solve`` for the two jits)."""
+    """The decoupled solve, jitted per compile tier (as ``minaccel.jitted_solve``)."""
     return jax.jit(
         _solve_split_impl,
         static_argnames=(

@@ -46,11 +46,16 @@ _OPTIONS = {
     "xla_cpu_use_fusion_emitters": False,
     "xla_cpu_opt_preset": "CPU_OPT_PRESET_FAST_COMPILE",
 }
-# LLVM without optimisation: about 40 % less compile time, 1.2–3x the run time.
+# LLVM without optimisation: less compile time for slower code
+# (BENCHMARKS.md, "Compile time: where it goes").
 _UNOPTIMISED = {"xla_backend_optimization_level": 0}
 
-#: Eager calls whose array arguments hold at most this many elements compile
-#: unoptimised (:func:`eager_tier`): one problem of up to about 256 keyframes.
+#: Eager calls of at most this size compile unoptimised on CPU
+#: (:func:`eager_tier`). The size is what the entry point passes: the array
+#: elements of the arguments for the exp-map spline and the geodesics (about
+#: 240 keyframes), keyframe-pose elements times steps per interval for the
+#: minimum-acceleration and minimum-jerk solves (64 keyframes at min_accel's
+#: default m = 4, 128 at min_jerk's m = 2).
 QUICK_SIZE = 4096
 
 
@@ -59,14 +64,17 @@ def _supported() -> tuple[str, ...]:
     # A jaxlib that does not know an option (older or newer than the one
     # se3jax was written against) rejects it at compile time; each is probed
     # on its own and only those accepted are used.
-    ok = []
-    for name, value in {**_OPTIONS, **_UNOPTIMISED}.items():
+    def accepted(options) -> bool:
         try:
-            jax.jit(lambda: 0.0, compiler_options={name: value}).lower().compile()
+            jax.jit(lambda: 0.0, compiler_options=options).lower().compile()
         except Exception:  # any rejection means "not supported"
-            continue
-        ok.append(name)
-    return tuple(ok)
+            return False
+        return True
+
+    wanted = {**_OPTIONS, **_UNOPTIMISED}
+    if accepted(wanted):  # the usual case: one probe
+        return tuple(wanted)
+    return tuple(name for name, v in wanted.items() if accepted({name: v}))
 
 
 def compiler_options(optimize: bool = True) -> dict[str, Any]:
@@ -78,9 +86,10 @@ def compiler_options(optimize: bool = True) -> dict[str, Any]:
     compile-time preset. Only the options the installed jaxlib accepts.
 
     Args:
-        optimize: False adds LLVM's optimisation level 0: about 40 % less
-            compile time for code that runs 1.2–3x slower, for a program run
-            a few times (se3jax's own eager calls on small problems use it).
+        optimize: False adds LLVM's optimisation level 0, for a program run a
+            few times: it compiles faster and runs slower (se3jax's own eager
+            calls of small problems on CPU use it). Unlike the others, this
+            option also reaches the LLVM of a GPU backend.
 
     Returns:
         ``{option name: value}``, possibly empty.
@@ -94,15 +103,18 @@ def eager_tier(size: int) -> str | None:
 
     None inside a user's trace (a plain nested jit: the user's program owns
     the options). An eager call is one problem: ``"quick"``
-    (``compiler_options(optimize=False)``) when it is small, so that the first
-    answer comes sooner, ``"full"`` when its run time outweighs the compile.
+    (``compiler_options(optimize=False)``) when it is small and runs on CPU,
+    so that the first answer comes sooner, ``"full"`` when its run time
+    outweighs the compile, or on another backend (whose kernels the CPU
+    options do not touch, but the optimisation level would).
 
     Args:
-        size: the call's array elements (keyframes and samples), a Python int.
+        size: the call's size (:data:`QUICK_SIZE`), a Python int.
     """
     if not at_top_level():
         return None
-    return "quick" if size <= QUICK_SIZE else "full"
+    small = size <= QUICK_SIZE and jax.default_backend() == "cpu"
+    return "quick" if small else "full"
 
 
 def tier_options(tier: str | None) -> dict[str, Any] | None:

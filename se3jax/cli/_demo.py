@@ -108,7 +108,9 @@ def paper_keyframes(dtype=None) -> sj.Keyframes:
     )
 
 
-def compute_trajectories(kf: sj.Keyframes) -> dict[str, sj.Trajectory]:
+def compute_trajectories(
+    kf: sj.Keyframes, checks: str = "raise"
+) -> dict[str, sj.Trajectory]:
     """The four methods of Figure 1 on ``kf``, keyed as in :data:`PANELS`.
 
     The piecewise geodesics are those of Park–Brockett (``sj.geodesic_path``'s
@@ -116,17 +118,14 @@ def compute_trajectories(kf: sj.Keyframes) -> dict[str, sj.Trajectory]:
     Minimum acceleration uses Hermite elements with 8 steps per keyframe
     interval: Park–Brockett (α = β = 1) by Gauss–Newton, the Klein form's
     stationary curve decoupled (the same rotation by Newton, and one linear
-    solve).
+    solve). ``checks`` as for each method (``"status"`` inside a trace).
     """
-    # Eager calls: their input checks run on the host, so their programs hold
-    # no staged error (a host callback, which JAX's persistent cache skips).
+    pb, st = sj.ParkBrockett(1.0, 1.0), {"checks": checks}
     trajs = {
-        "geodesic": sj.geodesic_path(kf),
-        "expmap": sj.expmap_spline(kf, chart="global"),
-        "min_accel_pb": sj.min_accel(
-            kf, sj.ParkBrockett(1.0, 1.0), samples_per_segment=8
-        ),
-        "min_accel_klein": sj.min_accel(kf, sj.Klein(), samples_per_segment=8),
+        "geodesic": sj.geodesic_path(kf, **st),
+        "expmap": sj.expmap_spline(kf, chart="global", **st),
+        "min_accel_pb": sj.min_accel(kf, pb, samples_per_segment=8, **st),
+        "min_accel_klein": sj.min_accel(kf, sj.Klein(), samples_per_segment=8, **st),
     }
     return {key: trajs[key] for key, _ in PANELS}
 
@@ -171,12 +170,7 @@ def demo_numbers(poses, times, twist_start, twist_end):
     """
     kf = sj.Keyframes(poses, times, twist_start, twist_end)
     pb, st = sj.ParkBrockett(1.0, 1.0), {"checks": "status"}
-    trajs = {
-        "geodesic": sj.geodesic_path(kf, **st),
-        "expmap": sj.expmap_spline(kf, chart="global", **st),
-        "min_accel_pb": sj.min_accel(kf, pb, samples_per_segment=8, **st),
-        "min_accel_klein": sj.min_accel(kf, sj.Klein(), samples_per_segment=8, **st),
-    }
+    trajs = compute_trajectories(kf, **st)
     energies = {key: _energy_pair(tr) for key, tr in trajs.items()}
     energies["screw"] = sj.geodesic_path(kf, sj.Klein(), **st).energy(pb)[None]
     n = _grid_size(N_INSTANTS)
@@ -208,32 +202,40 @@ def _exported(cache_dir: str, args):
     """``demo_numbers`` exported (``jax.export``), from ``cache_dir`` if it is there.
 
     A later run calls the stored program: it neither traces nor lowers
-    se3jax, and its compile is a hit in JAX's persistent cache. None where
-    JAX cannot serialise (``flatbuffers`` missing).
+    se3jax, and its compile is a hit in JAX's persistent cache. Where the
+    program cannot be exported, serialised or stored (a read-only or full
+    cache directory, a JAX that refuses it), the demo goes on without it:
+    the returned function is then ``demo_numbers`` itself. Programs stored
+    for other sources or JAX versions are removed when a new one is written.
     """
     from jax import export
 
-    path = Path(cache_dir) / "se3jax-exported" / f"demo-{_source_key(args)}.bin"
+    folder = Path(cache_dir) / "se3jax-exported"
+    path = folder / f"demo-{_source_key(args)}.bin"
     if path.is_file():
         try:
-            return export.deserialize(bytearray(path.read_bytes()))
-        except Exception:  # unreadable (another JAX wrote it): export again
+            return export.deserialize(bytearray(path.read_bytes())).call
+        except Exception:  # corrupt or truncated: export again
             pass
-    exp = export.export(jax.jit(demo_numbers))(*args)
-    try:
-        blob = exp.serialize()
-    except ImportError:
-        return exp
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".{os.getpid()}.tmp")
-    tmp.write_bytes(blob)
-    os.replace(tmp, path)  # atomic: a concurrent run reads all or nothing
-    return exp
+    try:
+        exp = export.export(jax.jit(demo_numbers))(*args)
+        blob = exp.serialize()
+        folder.mkdir(parents=True, exist_ok=True)
+        tmp.write_bytes(blob)
+        os.replace(tmp, path)  # atomic: a concurrent run reads all or nothing
+    except Exception:  # not exportable or not writable: run without storing
+        tmp.unlink(missing_ok=True)
+        return demo_numbers
+    for old in folder.glob("demo-*.bin"):
+        if old != path:
+            old.unlink(missing_ok=True)
+    return exp.call
 
 
 def _numbers(kf: sj.Keyframes, cache_dir: str | None):
     args = (kf.poses, kf.times, kf.twist_start, kf.twist_end)
-    fn = demo_numbers if cache_dir is None else _exported(cache_dir, args).call
+    fn = demo_numbers if cache_dir is None else _exported(cache_dir, args)
     options = sj.compiler_options(optimize=False)
     return jax.tree.map(np.asarray, jax.jit(fn, compiler_options=options)(*args))
 
@@ -451,7 +453,6 @@ def run_demo(output: str, cache_dir: str | None = None) -> int:
     kf = paper_keyframes(jnp.float64)
     energies, grid, ok = _numbers(kf, cache_dir)
     screw_pb = float(energies.pop("screw")[0])
-    na = "not yet available"
 
     print("Žefran & Kumar §5: the planar example, keyframes at t = 0, 1/2, 1")
     print()
@@ -461,7 +462,7 @@ def run_demo(output: str, cache_dir: str | None = None) -> int:
     print(header)
     print("─" * len(header))
     for key, _ in PANELS:
-        cells = [f"{float(e):.6g}" for e in energies[key]] if key in grid else [na] * 2
+        cells = [f"{float(e):.6g}" for e in energies[key]]
         print(f"{_LABELS[key]:<{w}}" + "".join(f"{c:>24}" for c in cells))
     print("─" * len(header))
     print(
@@ -486,15 +487,13 @@ def run_demo(output: str, cache_dir: str | None = None) -> int:
     )
     t = np.linspace(float(kf.times[0]), float(kf.times[-1]), _grid_size(N_INSTANTS))
     for key, _ in PANELS:
-        if key in grid:
-            dev = np.max(np.abs(rotation_angle(grid[key]) - rotation_spline(kf, t)))
-            cell = f"{dev:.3e}"
-        else:
-            cell = na
-        print(f"  {_LABELS[key]:<{w}}{cell:>20}")
+        dev = np.max(np.abs(rotation_angle(grid[key]) - rotation_spline(kf, t)))
+        print(f"  {_LABELS[key]:<{w}}{dev:>20.3e}")
     for key, good in ok.items():
         if not bool(good):
-            print(f"  warning: {_LABELS[key]}: the solver reports no convergence")
+            print(
+                f"  warning: {_LABELS[key]}: invalid input or no convergence reported"
+            )
     print()
 
     path = _draw(output, grid, kf, N_INSTANTS)
