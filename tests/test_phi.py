@@ -89,6 +89,41 @@ def test_derivatives_finite_at_singular_points(theta, dtype):
     assert np.isfinite(h).all()
 
 
+@pytest.mark.parametrize("theta", [0.0, 1e-7, 0.9, 2.5, np.pi - 1e-6, np.pi])
+def test_chart_rates_invert_the_body_rates(theta, dtype):
+    # ξ̇, ξ̈, ξ⃛ from the body twist and its rates, against the forward map
+    # (twist_rate_jerk, Φ's series); the lower orders need no higher rates,
+    # and SO(3)'s rates are the rotational parts.
+    xi, d1 = _pair(theta, seed=11, dtype=dtype)
+    _, d2 = _pair(theta, seed=12, dtype=dtype)
+    _, d3 = _pair(theta, seed=13, dtype=dtype)
+    rates = P.twist_rate_jerk(xi, d1, d2, d3)
+    got = P.chart_rates(xi, *rates)
+    t = tol(dtype, 1e-11, 2e-5)
+    for g, want in zip(got, (d1, d2, d3), strict=True):
+        assert g.dtype == dtype
+        np.testing.assert_allclose(
+            g, want, rtol=t, atol=t * (1 + float(jnp.abs(want).max()))
+        )
+    for k in (1, 2):
+        for a, b in zip(P.chart_rates(xi, *rates[:k]), got, strict=False):
+            np.testing.assert_allclose(a, b, rtol=t, atol=t)
+    rot = P.so3_chart_rates(xi[:3], *(r[:3] for r in rates))
+    for a, want in zip(rot, (d1, d2, d3), strict=True):
+        np.testing.assert_allclose(
+            a, want[:3], rtol=t, atol=t * (1 + float(jnp.abs(want).max()))
+        )
+    grad = jax.grad(lambda x: sum(jnp.sum(r**2) for r in P.chart_rates(x, *rates)))(xi)
+    assert np.isfinite(grad).all()
+
+
+def test_chart_rates_take_one_to_three_rates():
+    with pytest.raises(ValueError, match="one to three rates"):
+        P.so3_chart_rates(jnp.zeros(3))
+    with pytest.raises(ValueError, match="one to three rates"):
+        P.chart_rates(jnp.zeros(6), *([jnp.zeros(6)] * 4))
+
+
 @pytest.mark.parametrize("theta", [1e-3, 0.5, 2.0, np.pi - 1e-3])
 def test_twist_and_rate_is_the_body_velocity(theta):
     # V = g⁻¹ġ and V̇ of g(t) = exp(ξ(t)) by finite differences of the group curve.

@@ -45,8 +45,8 @@ from se3jax._model.metrics import Metric
 from se3jax._model.ragged import num_valid
 from se3jax._model.trajectory import Trajectory
 from se3jax.lie.phi import (
+    chart_rates,
     cross,
-    dexp_apply,
     dexp_inv_apply,
     rotate,
     so3_exp_apply,
@@ -96,12 +96,10 @@ def quintic_coeffs(p0, v0, a0, p1, v1, a1, h):
 def end_data(delta, V1, A1):
     """``(m, n)``: ξ̇ and ξ̈ at the end of a step with ``ξ(h) = Δ``, twist V₁, rate V̇₁.
 
-    ``m = Φ(Δ)⁻¹V₁``, ``n = Φ(Δ)⁻¹(V̇₁ − DΦ(Δ)[m]m)``; broadcasts over
-    leading axes.
+    ``m = Φ(Δ)⁻¹V₁``, ``n = Φ(Δ)⁻¹(V̇₁ − DΦ(Δ)[m]m)``
+    (:func:`se3jax.lie.phi.chart_rates`); broadcasts over leading axes.
     """
-    m = dexp_inv_apply(delta, V1)
-    _, dphi_mm = jax.jvp(lambda t: dexp_apply(t, m), (delta,), (m,))
-    return m, dexp_inv_apply(delta, A1 - dphi_mm)
+    return chart_rates(delta, V1, A1)
 
 
 class ElementMap(NamedTuple):

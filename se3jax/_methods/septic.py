@@ -43,8 +43,7 @@ from se3jax._model.metrics import Metric
 from se3jax._model.ragged import num_valid
 from se3jax._model.trajectory import Trajectory
 from se3jax.lie.phi import (
-    dexp_inv_apply,
-    dexp_series,
+    chart_rates,
     rotate,
     so3_exp_apply,
     twist_rate_jerk,
@@ -118,15 +117,10 @@ def chart_derivatives(c, h, x):
 def end_rates(delta, V1, A1, B1):
     """``(m, n, o)``: ξ̇, ξ̈, ξ⃛ at the end of a step with ``ξ(h) = Δ`` and twist data V, V̇, V̈.
 
-    Each rate of V is affine in the highest derivative of ξ with coefficient
-    ``Φ(Δ)``: ``m = Φ⁻¹V₁``, ``n = Φ⁻¹(V̇₁ − V̇|_{ξ̈=0})``,
-    ``o = Φ⁻¹(V̈₁ − V̈|_{ξ⃛=0})`` (:func:`se3jax.lie.phi.dexp_series`).
-    Broadcasts over leading axes.
+    ``ξ̇ = Φ(ξ)⁻¹V`` and its derivatives along the curve
+    (:func:`se3jax.lie.phi.chart_rates`). Broadcasts over leading axes.
     """
-    m = dexp_inv_apply(delta, V1)
-    z = jnp.zeros_like(m)
-    n = dexp_inv_apply(delta, A1 - dexp_series([delta, m], [m, z])[1])
-    return m, n, dexp_inv_apply(delta, B1 - dexp_series([delta, m, n], [m, n, z])[2])
+    return chart_rates(delta, V1, A1, B1)
 
 
 def start_jerk(V0, A0, B0):

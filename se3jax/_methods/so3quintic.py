@@ -38,21 +38,21 @@ from se3jax._methods.quintic import (
 from se3jax._methods.so3hermite import (
     SO3HermiteScheme,
     _rate,
-    jr_apply,
     jr_inv_apply,
     mixed_terms,
 )
-from se3jax.lie.phi import cross, rotate
+from se3jax.lie.phi import cross, rotate, so3_chart_rates
 from se3jax.lie.so3 import skew, so3_exp, so3_log
 
 __all__ = ["SO3QuinticScheme", "so3_end_data"]
 
 
 def so3_end_data(delta, w1, a1):
-    """``(m, n)``: ξ̇ and ξ̈ at a step's end with ``ξ(h) = Δ``, rate ω₁ and its rate ω̇₁."""
-    m = jr_inv_apply(delta, w1)
-    _, djr_mm = jax.jvp(lambda t: jr_apply(t, m), (delta,), (m,))
-    return m, jr_inv_apply(delta, a1 - djr_mm)
+    """``(m, n)``: ξ̇ and ξ̈ at a step's end with ``ξ(h) = Δ``, rate ω₁ and its rate ω̇₁.
+
+    :func:`se3jax.lie.phi.so3_chart_rates`; broadcasts over leading axes.
+    """
+    return so3_chart_rates(delta, w1, a1)
 
 
 class SO3QuinticScheme:

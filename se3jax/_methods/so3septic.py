@@ -34,12 +34,12 @@ from se3jax._methods.septic import (
     septic_mask,
     with_end_rates,
 )
-from se3jax._methods.so3hermite import RotationMetric, SO3HermiteScheme, jr_inv_apply
+from se3jax._methods.so3hermite import RotationMetric, SO3HermiteScheme
 from se3jax._methods.so3quintic import SO3QuinticScheme
-from se3jax.lie.phi import cross, jr_series, rotate, so3_exp_apply
+from se3jax.lie.phi import cross, jr_series, rotate, so3_chart_rates, so3_exp_apply
 from se3jax.lie.so3 import so3_exp, so3_log
 
-__all__ = ["SO3SepticScheme", "so3_end_rates"]
+__all__ = ["SO3SepticScheme"]
 
 
 def _rate_jerk(xi, dxi, ddxi, dddxi):
@@ -47,22 +47,10 @@ def _rate_jerk(xi, dxi, ddxi, dddxi):
     return jr_series([xi, dxi, ddxi], [dxi, ddxi, dddxi])
 
 
-def so3_end_rates(delta, w1, a1, b1):
-    """``(m, n, o)``: ξ̇, ξ̈, ξ⃛ at a step's end with ``ξ(h) = Δ`` and rates ω, ω̇, ω̈ there.
-
-    Each rate of ω is affine in the highest derivative of ξ with coefficient
-    ``J_r(Δ)``: solved one order after the other.
-    """
-    m = jr_inv_apply(delta, w1)
-    z = jnp.zeros_like(m)
-    n = jr_inv_apply(delta, a1 - jr_series([delta, m], [m, z])[1])
-    return m, n, jr_inv_apply(delta, b1 - jr_series([delta, m, n], [m, n, z])[2])
-
-
 def _coefficients(R, w, a, b, h):
     # (E, 8, 3) septic coefficients of ξ on every step (c₀ = 0), R ... b per node.
     delta = so3_log(jnp.swapaxes(R[:-1], -1, -2) @ R[1:])
-    end = (delta, *so3_end_rates(delta, w[1:], a[1:], b[1:]))
+    end = (delta, *so3_chart_rates(delta, w[1:], a[1:], b[1:]))
     w0, a0 = w[:-1], a[:-1]
     start = (jnp.zeros_like(delta), w0, a0, b[:-1] + 0.5 * cross(w0, a0))
     return septic_coeffs(start, end, h)

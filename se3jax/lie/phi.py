@@ -24,12 +24,14 @@ from jaxtyping import Array, Float
 from se3jax.lie import taylor as tl
 
 __all__ = [
+    "chart_rates",
     "cross",
     "dexp_apply",
     "dexp_inv_apply",
     "dexp_series",
     "jr_series",
     "rotate",
+    "so3_chart_rates",
     "so3_exp_apply",
     "twist_and_rate",
     "twist_rate_jerk",
@@ -219,6 +221,94 @@ def jr_series(w: list, x: list) -> list:
     wwx = _leibniz_cross(w, wx)
     f2, f3 = _leibniz(mul, series(2), wx), _leibniz(mul, series(3), wwx)
     return [x[k] - f2[k] + f3[k] for k in range(K + 1)]
+
+
+def _k_derivatives(t2, order: int) -> list:
+    # k, k', … (up to ``order``) of tl.coef_k at θ², (..., 1) each: nested
+    # forward mode through its closed-form derivative rule.
+    def dk(t):
+        return jax.jvp(tl.coef_k, (t,), (jnp.ones_like(t),))
+
+    if order == 0:
+        out = [tl.coef_k(t2)]
+    elif order == 1:
+        out = list(dk(t2))
+    else:
+        (k, k1), (_, k2) = jax.jvp(dk, (t2,), (jnp.ones_like(t2),))
+        out = [k, k1, k2]
+    return [c[..., None] for c in out]
+
+
+def so3_chart_rates(xi: _V3, *rates: _V3) -> tuple[_V3, ...]:
+    """ξ's derivatives ``(ξ̇, …)`` along a curve ``R exp(ξ(s))`` from its body rates ``(ω, ω̇, …)``.
+
+    Along the curve ``ξ̇ = J_r(ξ)⁻¹ω`` with ``J_r(ξ)⁻¹ω = ω + ½ ξ × ω +
+    k(θ²) ξ × (ξ × ω)``: differentiated by the Leibniz rule one order after
+    the other, the derivative of order j needs ξ's derivatives up to order j,
+    which the order below gave (Taylor mode, by hand; one evaluation of k and
+    its derivatives). The inverse of :func:`jr_series`'s map.
+
+    Args:
+        xi: ``(..., 3)``, the exp-map coordinates at the point.
+        rates: one to three ``(..., 3)``: ω, ω̇, ω̈ there.
+
+    Returns:
+        As many derivatives of ξ, from the first, ``(..., 3)`` each
+        (broadcast over leading axes).
+    """
+    K = len(rates)
+    if not 1 <= K <= 3:
+        raise ValueError(f"so3_chart_rates: one to three rates, got {K}")
+    w, x = [xi], list(rates)  # ξ, ξ̇, … (grown below) and ω, ω̇, ω̈
+
+    def dot(a, b):
+        return jnp.sum(a * b, -1, keepdims=True)
+
+    def leibniz(op, f, g, j):  # the j-th derivative of op(f, g)
+        if op is cross and j:  # the terms in one batched cross product
+            fs = jnp.stack(jnp.broadcast_arrays(*f[: j + 1]))
+            P = cross(fs, jnp.stack(jnp.broadcast_arrays(*g[j::-1])))
+            return sum(math.comb(j, i) * P[i] for i in range(j + 1))
+        return sum(math.comb(j, i) * op(f[i], g[j - i]) for i in range(j + 1))
+
+    k = _k_derivatives(dot(xi, xi)[..., 0], K - 1)
+    u = [None] * K  # θ²'s derivatives along the curve
+    kd = [k[0]] + [None] * (K - 1)  # k(θ²(s))'s (chain rule)
+    p, q = [], []  # (ξ × ω)⁽ʲ⁾, (ξ × (ξ × ω))⁽ʲ⁾
+    for j in range(K):
+        if j:
+            u[j] = leibniz(dot, w, w, j)
+            kd[j] = k[1] * u[1] if j == 1 else k[2] * u[1] * u[1] + k[1] * u[2]
+        p.append(leibniz(cross, w, x, j))
+        q.append(leibniz(cross, w, p, j))
+        w.append(x[j] + 0.5 * p[j] + leibniz(jnp.multiply, kd, q, j))
+    return tuple(w[1:])
+
+
+def chart_rates(xi: _V6, *rates: _V6) -> tuple[_V6, ...]:
+    """ξ's derivatives ``(ξ̇, …)`` along a curve ``g exp(ξ(s))`` from its body twist ``(V, V̇, …)``.
+
+    ``ξ̇ = Φ(ξ)⁻¹V`` and its derivatives along the curve, the inverse of
+    :func:`twist_rate_jerk`'s map. SE(3) is SO(3) over the dual numbers
+    (:func:`dexp_series`), so this is :func:`so3_chart_rates` and its
+    forward derivative along the translational parts.
+
+    Args:
+        xi: ``(..., 6)``; rates: one to three ``(..., 6)``.
+
+    Returns:
+        As many derivatives of ξ, ``(..., 6)`` each.
+    """
+    parts = (xi, *rates)
+    rot, trans = jax.jvp(
+        so3_chart_rates,
+        tuple(x[..., :3] for x in parts),
+        tuple(x[..., 3:] for x in parts),
+    )
+    return tuple(
+        jnp.concatenate(jnp.broadcast_arrays(r, t), -1)
+        for r, t in zip(rot, trans, strict=True)
+    )
 
 
 def dexp_series(xi: list, eta: list) -> list:
