@@ -151,12 +151,17 @@ def test_coef_k_and_three_derivatives_match_the_series(dtype):
                     for v in np.asarray(x, np.float64)
                 ]
             )
-            got = np.asarray(jax.vmap(f)(x), np.float64)
-            err = np.abs(got - ref) / np.abs(ref)
-            assert np.all(np.isfinite(got)), order
-            assert np.max(err) < tol[order], (
-                order,
-                s[int(np.argmax(err))],
-                np.max(err),
-            )
+            got = [np.asarray(jax.vmap(f)(x), np.float64)]
+            if order <= 2:  # the same values without nested differentiation
+                got.append(np.asarray(tl.coef_k_derivatives(x, 2)[order], np.float64))
+            for g in got:
+                err = np.abs(g - ref) / np.abs(ref)
+                assert np.all(np.isfinite(g)), order
+                assert np.max(err) < tol[order], (
+                    order,
+                    s[int(np.argmax(err))],
+                    np.max(err),
+                )
         f = jax.grad(f)
+    with pytest.raises(ValueError, match="order must be 0, 1 or 2"):
+        tl.coef_k_derivatives(x, 3)

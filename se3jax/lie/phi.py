@@ -223,22 +223,6 @@ def jr_series(w: list, x: list) -> list:
     return [x[k] - f2[k] + f3[k] for k in range(K + 1)]
 
 
-def _k_derivatives(t2, order: int) -> list:
-    # k, k', … (up to ``order``) of tl.coef_k at θ², (..., 1) each: nested
-    # forward mode through its closed-form derivative rule.
-    def dk(t):
-        return jax.jvp(tl.coef_k, (t,), (jnp.ones_like(t),))
-
-    if order == 0:
-        out = [tl.coef_k(t2)]
-    elif order == 1:
-        out = list(dk(t2))
-    else:
-        (k, k1), (_, k2) = jax.jvp(dk, (t2,), (jnp.ones_like(t2),))
-        out = [k, k1, k2]
-    return [c[..., None] for c in out]
-
-
 def so3_chart_rates(xi: _V3, *rates: _V3) -> tuple[_V3, ...]:
     """ξ's derivatives ``(ξ̇, …)`` along a curve ``R exp(ξ(s))`` from its body rates ``(ω, ω̇, …)``.
 
@@ -271,7 +255,7 @@ def so3_chart_rates(xi: _V3, *rates: _V3) -> tuple[_V3, ...]:
             return sum(math.comb(j, i) * P[i] for i in range(j + 1))
         return sum(math.comb(j, i) * op(f[i], g[j - i]) for i in range(j + 1))
 
-    k = _k_derivatives(dot(xi, xi)[..., 0], K - 1)
+    k = [c[..., None] for c in tl.coef_k_derivatives(dot(xi, xi)[..., 0], K - 1)]
     u = [None] * K  # θ²'s derivatives along the curve
     kd = [k[0]] + [None] * (K - 1)  # k(θ²(s))'s (chain rule)
     p, q = [], []  # (ξ × ω)⁽ʲ⁾, (ξ × (ξ × ω))⁽ʲ⁾

@@ -53,6 +53,7 @@ __all__ = [
     "coef_e",
     "coef_e_from",
     "coef_k",
+    "coef_k_derivatives",
     "coefficients",
     "family",
     "family_upto",
@@ -145,6 +146,30 @@ def _coef_k_jvp(primals, tangents):
     s = jnp.where(small, jnp.ones_like(t2), t2)  # the rational branch's safe θ²
     direct = (1 - 12 * k + 4 * s * k * k) / (8 * s)
     return k, jnp.where(small, _poly(t2, slope), direct) * dt2
+
+
+def coef_k_derivatives(t2: Float[Array, "*b"], order: int) -> list[Array]:
+    """``[k, k', …]``: :func:`coef_k` and its derivatives in θ² up to ``order`` ≤ 2.
+
+    The values of ``coef_k``'s own derivative rule (its Taylor polynomial
+    below the switch, the rational rule above) and of that rule's
+    derivative, ``k'' = (4k² + 8θ²kk' − 20k') / (8θ²)``, without tracing the
+    rule through nested forward mode. Differentiable (double ``where``).
+    """
+    if not 0 <= order <= 2:
+        raise ValueError(f"coef_k_derivatives: order must be 0, 1 or 2, got {order}")
+    k = coef_k(t2)
+    if order == 0:
+        return [k]
+    switch, slope = _k_slope(t2.dtype)
+    small = t2 < switch
+    s = jnp.where(small, jnp.ones_like(t2), t2)  # the rational branch's safe θ²
+    k1 = jnp.where(small, _poly(t2, slope), (1 - 12 * k + 4 * s * k * k) / (8 * s))
+    if order == 1:
+        return [k, k1]
+    curvature = tuple(j * c for j, c in enumerate(slope) if j)
+    k2 = (4 * k * k + 8 * s * k * k1 - 20 * k1) / (8 * s)
+    return [k, k1, jnp.where(small, _poly(t2, curvature), k2)]
 
 
 # -- the family, evaluated together (module docstring) ------------------------
