@@ -41,7 +41,7 @@ from se3jax._solver.implicit import element_terms, implicit_solution, structured
 from se3jax._solver.results import RESULTS
 from se3jax._util.checks import as_array, is_concrete
 from se3jax._util.chunks import in_chunks
-from se3jax._util.compile import eager_tier, tier_options
+from se3jax._util.compile import eager_tier, one_trace, tier_options
 
 __all__ = ["SOLVERS", "min_accel"]
 
@@ -349,7 +349,7 @@ def jitted_solve(tier: str | None = None):
     # takes options only at the top level). Built on first use: probing the
     # options starts a backend, importing must not.
     return jax.jit(
-        _solve_impl,
+        one_trace(_solve_impl),
         static_argnames=(
             "scheme_name",
             "m",

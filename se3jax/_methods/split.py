@@ -51,7 +51,7 @@ from se3jax._solver.descent import (
 )
 from se3jax._solver.implicit import element_terms, implicit_solution, structured
 from se3jax._util.chunks import in_chunks
-from se3jax._util.compile import tier_options
+from se3jax._util.compile import one_trace, tier_options
 
 __all__ = [
     "jitted_split",
@@ -354,7 +354,7 @@ def _solve_split_impl(
 def jitted_split(tier: str | None = None):
     """The decoupled solve, jitted per compile tier (as ``minaccel.jitted_solve``)."""
     return jax.jit(
-        _solve_split_impl,
+        one_trace(_solve_split_impl),
         static_argnames=(
             "m",
             "solver",

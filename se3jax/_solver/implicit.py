@@ -48,6 +48,7 @@ from jaxtyping import Array
 
 from se3jax._linalg.operator import BandedOperator
 from se3jax._solver.descent import Problem, assemble_vector, newton_linearize, windows
+from se3jax._util.compile import one_trace
 
 __all__ = ["ElementTerms", "element_terms", "implicit_solution", "structured"]
 
@@ -139,6 +140,11 @@ def implicit_solution(
         and ``controls``, the tolerance and iteration cap, carry no
         derivative).
     """
+
+    # One trace of the solve per program: under differentiation JAX traces
+    # the primal function and then the rule, and both call ``run``; as a jit
+    # the second call reuses the first one's jaxpr (se3jax._util.compile.one_trace).
+    run = jax.jit(one_trace(run))
 
     @jax.custom_jvp
     def solve(kf, metric, controls):

@@ -36,6 +36,7 @@ __all__ = [
     "at_top_level",
     "compiler_options",
     "eager_tier",
+    "one_trace",
     "tier_options",
 ]
 
@@ -142,6 +143,26 @@ def at_top_level() -> bool:
         return False
 
 
+def one_trace(fn):
+    """``fn`` traced with JAX's abstract mesh set, so that nested jits are traced once.
+
+    JAX replays a jaxpr (to differentiate, batch or partially evaluate it)
+    with the abstract mesh of its equations set, the empty mesh included, and
+    a jit's trace cache tells that setting from the unset one: a nested jit
+    traced at the top level (the primal of a ``custom_jvp``, a Lie-group
+    kernel) would be traced again when the replay calls it. Tracing the body
+    with the setting made explicit gives both the same cache key. The mesh is
+    the caller's: nothing is sharded differently.
+    """
+
+    @functools.wraps(fn)
+    def traced(*args, **kwargs):
+        with jax.sharding.use_abstract_mesh(jax.sharding.get_abstract_mesh()):
+            return fn(*args, **kwargs)
+
+    return traced
+
+
 def entry_jit(fn, **jit_kwargs):
     """``jax.jit(fn)`` that compiles with se3jax's options when called eagerly.
 
@@ -159,7 +180,7 @@ def entry_jit(fn, **jit_kwargs):
         tier = eager_tier(_elements((args, kwargs)))
         if tier not in variants:
             variants[tier] = jax.jit(
-                fn, compiler_options=tier_options(tier), **jit_kwargs
+                one_trace(fn), compiler_options=tier_options(tier), **jit_kwargs
             )
         return variants[tier](*args, **kwargs)
 
