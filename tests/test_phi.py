@@ -117,6 +117,20 @@ def test_chart_rates_invert_the_body_rates(theta, dtype):
     assert np.isfinite(grad).all()
 
 
+def test_chart_rates_broadcast():
+    # ξ of a batch with one set of rates: each member as on its own.
+    rng = np.random.default_rng(14)
+    xi = jnp.asarray(rng.normal(size=(2, 6)))
+    rates = [jnp.asarray(rng.normal(size=6)) for _ in range(3)]
+    for f, d in ((P.chart_rates, 6), (P.so3_chart_rates, 3)):
+        out = f(xi[:, :d], *(r[:d] for r in rates))
+        for i in range(2):
+            one = f(xi[i, :d], *(r[:d] for r in rates))
+            for a, b in zip(out, one, strict=True):
+                assert a.shape == (2, d)
+                np.testing.assert_allclose(a[i], b, rtol=1e-14, atol=1e-14)
+
+
 def test_chart_rates_take_one_to_three_rates():
     with pytest.raises(ValueError, match="one to three rates"):
         P.so3_chart_rates(jnp.zeros(3))

@@ -133,7 +133,7 @@ def _bernoulli(n):
 def test_coef_k_and_three_derivatives_match_the_series(dtype):
     # k(s) = (1 − (θ/2)cot(θ/2))/θ² = Σ_j B_{2j+2}/(2j+2)! (−s)^j; its
     # derivatives from the rational rule k' = (1 − 12k + 4sk²)/(8s) above its
-    # switch, an 18-term polynomial below (radius 4π²: θ ≤ 4 here).
+    # switch, its Taylor polynomial below (radius 4π²: θ ≤ 4 here).
     B = _bernoulli(130)
     w = lambda j: B[2 * j + 2] / factorial(2 * j + 2)  # noqa: E731
     s = [x for x in S if x <= 16.1]
@@ -163,5 +163,9 @@ def test_coef_k_and_three_derivatives_match_the_series(dtype):
                     np.max(err),
                 )
         f = jax.grad(f)
+    full = tl.coef_k_derivatives(x, 2)  # the lower orders alone: the same values
+    for order in (0, 1):
+        for a, b in zip(tl.coef_k_derivatives(x, order), full, strict=False):
+            np.testing.assert_array_equal(a, b)
     with pytest.raises(ValueError, match="order must be 0, 1 or 2"):
         tl.coef_k_derivatives(x, 3)

@@ -152,7 +152,9 @@ def one_trace(fn):
     traced at the top level (the primal of a ``custom_jvp``, a Lie-group
     kernel) would be traced again when the replay calls it. Tracing the body
     with the setting made explicit gives both the same cache key. The mesh is
-    the caller's: nothing is sharded differently.
+    the caller's: nothing is sharded differently, and the compiled program is
+    the same; only the trace is shorter (should JAX key its caches otherwise,
+    this does nothing).
     """
 
     @functools.wraps(fn)

@@ -237,12 +237,16 @@ def so3_chart_rates(xi: _V3, *rates: _V3) -> tuple[_V3, ...]:
         rates: one to three ``(..., 3)``: ω, ω̇, ω̈ there.
 
     Returns:
-        As many derivatives of ξ, from the first, ``(..., 3)`` each
-        (broadcast over leading axes).
+        As many derivatives of ξ, from the first, ``(..., 3)`` each, over
+        the leading axes of all the arguments broadcast together.
+
+    Raises:
+        ValueError: if not one to three rates are given.
     """
     K = len(rates)
     if not 1 <= K <= 3:
         raise ValueError(f"so3_chart_rates: one to three rates, got {K}")
+    xi, *rates = jnp.broadcast_arrays(xi, *rates)
     w, x = [xi], list(rates)  # ξ, ξ̇, … (grown below) and ω, ω̇, ω̈
 
     def dot(a, b):
@@ -281,7 +285,10 @@ def chart_rates(xi: _V6, *rates: _V6) -> tuple[_V6, ...]:
         xi: ``(..., 6)``; rates: one to three ``(..., 6)``.
 
     Returns:
-        As many derivatives of ξ, ``(..., 6)`` each.
+        As many derivatives of ξ, ``(..., 6)`` each (leading axes broadcast).
+
+    Raises:
+        ValueError: if not one to three rates are given.
     """
     parts = (xi, *rates)
     rot, trans = jax.jvp(

@@ -155,6 +155,16 @@ def coef_k_derivatives(t2: Float[Array, "*b"], order: int) -> list[Array]:
     below the switch, the rational rule above) and of that rule's
     derivative, ``k'' = (4k² + 8θ²kk' − 20k') / (8θ²)``, without tracing the
     rule through nested forward mode. Differentiable (double ``where``).
+
+    Args:
+        t2: θ², any shape.
+        order: the highest derivative, 0, 1 or 2 (static).
+
+    Returns:
+        ``order + 1`` arrays of ``t2``'s shape.
+
+    Raises:
+        ValueError: for another ``order``.
     """
     if not 0 <= order <= 2:
         raise ValueError(f"coef_k_derivatives: order must be 0, 1 or 2, got {order}")
