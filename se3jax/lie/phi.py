@@ -146,12 +146,26 @@ def twist_and_rate(
     return V, dexp_apply(xi, ddxi) + dV
 
 
+def _dot(a, b):
+    return jnp.sum(a * b, -1, keepdims=True)
+
+
+def _leibniz_at(op, a, b, k):
+    # The k-th derivative of op(a(s), b(s)) for a bilinear op: Σ C(k, i) op(a_i, b_{k−i}).
+    return sum(math.comb(k, i) * op(a[i], b[k - i]) for i in range(k + 1))
+
+
 def _leibniz(op, a, b):
-    # The derivatives of op(a(s), b(s)) for a bilinear op: Σ C(k, i) op(a_i, b_{k−i}).
-    return [
-        sum(math.comb(k, i) * op(a[i], b[k - i]) for i in range(k + 1))
-        for k in range(len(b))
-    ]
+    # Every derivative of op(a(s), b(s)) that the lists allow.
+    return [_leibniz_at(op, a, b, k) for k in range(len(b))]
+
+
+def _leibniz_cross_at(a, b, k):
+    # _leibniz_at(cross, a, b, k) with its terms in one batched cross product.
+    if k == 0:
+        return cross(a[0], b[0])
+    P = cross(jnp.stack(a[: k + 1]), jnp.stack(b[k::-1]))
+    return sum(math.comb(k, i) * P[i] for i in range(k + 1))
 
 
 def _leibniz_cross(a, b):
@@ -192,12 +206,9 @@ def jr_series(w: list, x: list) -> list:
             f"jr_series: K = len(x) - 1 must be ≤ 2 with len(w) = K + 1, got {len(w)}, {len(x)}"
         )
 
-    def dot(a, b):
-        return jnp.sum(a * b, -1, keepdims=True)
-
-    u = [dot(w[0], w[0]), 2 * dot(w[0], w[1]) if K else None]
+    u = [_dot(w[0], w[0]), 2 * _dot(w[0], w[1]) if K else None]
     if K == 2:
-        u.append(2 * (dot(w[1], w[1]) + dot(w[0], w[2])))
+        u.append(2 * (_dot(w[1], w[1]) + _dot(w[0], w[2])))
     F = tl.family_upto(7)(u[0][..., 0])[..., None, :]  # F_1 … F_7, 1-based F[n - 1]
 
     def series(n):  # F_n(θ²(s)) and its derivatives
@@ -248,28 +259,17 @@ def so3_chart_rates(xi: _V3, *rates: _V3) -> tuple[_V3, ...]:
         raise ValueError(f"so3_chart_rates: one to three rates, got {K}")
     xi, *rates = jnp.broadcast_arrays(xi, *rates)
     w, x = [xi], list(rates)  # ξ, ξ̇, … (grown below) and ω, ω̇, ω̈
-
-    def dot(a, b):
-        return jnp.sum(a * b, -1, keepdims=True)
-
-    def leibniz(op, f, g, j):  # the j-th derivative of op(f, g)
-        if op is cross and j:  # the terms in one batched cross product
-            fs = jnp.stack(jnp.broadcast_arrays(*f[: j + 1]))
-            P = cross(fs, jnp.stack(jnp.broadcast_arrays(*g[j::-1])))
-            return sum(math.comb(j, i) * P[i] for i in range(j + 1))
-        return sum(math.comb(j, i) * op(f[i], g[j - i]) for i in range(j + 1))
-
-    k = [c[..., None] for c in tl.coef_k_derivatives(dot(xi, xi)[..., 0], K - 1)]
+    k = [c[..., None] for c in tl.coef_k_derivatives(_dot(xi, xi)[..., 0], K - 1)]
     u = [None] * K  # θ²'s derivatives along the curve
     kd = [k[0]] + [None] * (K - 1)  # k(θ²(s))'s (chain rule)
     p, q = [], []  # (ξ × ω)⁽ʲ⁾, (ξ × (ξ × ω))⁽ʲ⁾
     for j in range(K):
         if j:
-            u[j] = leibniz(dot, w, w, j)
+            u[j] = _leibniz_at(_dot, w, w, j)
             kd[j] = k[1] * u[1] if j == 1 else k[2] * u[1] * u[1] + k[1] * u[2]
-        p.append(leibniz(cross, w, x, j))
-        q.append(leibniz(cross, w, p, j))
-        w.append(x[j] + 0.5 * p[j] + leibniz(jnp.multiply, kd, q, j))
+        p.append(_leibniz_cross_at(w, x, j))  # the arguments share one shape
+        q.append(_leibniz_cross_at(w, p, j))
+        w.append(x[j] + 0.5 * p[j] + _leibniz_at(jnp.multiply, kd, q, j))
     return tuple(w[1:])
 
 
