@@ -131,6 +131,39 @@ def test_chart_rates_broadcast():
                 np.testing.assert_allclose(a[i], b, rtol=1e-14, atol=1e-14)
 
 
+@jax.jit
+def _relative_log_derivatives(R0, R1, probe):
+    # Value, gradient and Hessian at 0 of probe · log, exact and quadratic.
+    def exact(x):
+        moved = jnp.swapaxes(R0 @ L.so3_exp(x[:3]), -1, -2) @ (R1 @ L.so3_exp(x[3:]))
+        return probe @ L.so3_log(moved)
+
+    def model(x):
+        return probe @ P.so3_relative_log_quadratic(R0, R1, x[:3], x[3:])
+
+    x0 = jnp.zeros(6, probe.dtype)
+    return [
+        [f(g)(x0) for f in (lambda f: f, jax.grad, _hessian)] for g in (exact, model)
+    ]
+
+
+@pytest.mark.parametrize("theta", [0.0, 1e-7, 0.9, 2.5, np.pi - 1e-3])
+def test_relative_log_quadratic_has_the_logarithms_derivatives(theta, dtype):
+    # Value, gradient and Hessian in (δ₀, δ₁) at 0 against autodiff through
+    # so3_log of the moved rotations, from Δ = 0 to near π.
+    rng = np.random.default_rng(15)
+    axis = rng.normal(size=3)
+    R0 = L.so3_exp(jnp.asarray(rng.normal(size=3), dtype))
+    R1 = R0 @ L.so3_exp(jnp.asarray(theta * axis / np.linalg.norm(axis), dtype))
+    probe = jnp.asarray(rng.normal(size=3), dtype)
+    t = tol(dtype, 1e-10, 1e-4)
+    for want, got in zip(*_relative_log_derivatives(R0, R1, probe), strict=True):
+        assert got.dtype == dtype and np.isfinite(got).all()
+        np.testing.assert_allclose(
+            got, want, rtol=t, atol=t * (1 + float(jnp.abs(want).max()))
+        )
+
+
 def test_chart_rates_take_one_to_three_rates():
     with pytest.raises(ValueError, match="one to three rates"):
         P.so3_chart_rates(jnp.zeros(3))

@@ -20,6 +20,7 @@ from scipy.interpolate import CubicSpline
 import se3jax as sj
 from se3jax._methods.hermite import HermiteData
 from se3jax._methods.so3hermite import RotationMetric, SO3HermiteScheme
+from se3jax._methods.so3septic import SO3SepticScheme
 
 N = 5
 
@@ -158,6 +159,53 @@ def test_so3_element_derivatives_are_autodiff(isotropic):
         scale = max(1.0, float(jnp.max(jnp.abs(b))))
         np.testing.assert_allclose(a, b, atol=1e-9 * scale, err_msg=name)
     # |r|² is the element energy.
+    np.testing.assert_allclose(jnp.sum(ours[0] ** 2, -1), ours[2], rtol=1e-9)
+
+
+def test_so3_septic_element_derivatives_are_autodiff():
+    # The septic element's Jacobian and Hessian take the chart's logarithm to
+    # second order (so3_relative_log_quadratic); against forward mode through
+    # the element after the retraction, with the exact logarithm, on a
+    # generic element, one with (nearly) equal rotations and one near π.
+    dtype = jnp.float64
+    key = jax.random.split(jax.random.PRNGKey(5), 5)
+    angle = jnp.array([0.7, 1e-9, 3.0], dtype)[:, None, None]
+    axis = jax.random.normal(key[0], (2, 3), dtype)
+    R = sj.lie.so3_exp(angle * axis / jnp.linalg.norm(axis, axis=-1, keepdims=True))
+    rates = [
+        jnp.broadcast_to(jax.random.normal(k, (2, 3), dtype), (3, 2, 3))
+        for k in key[1:4]
+    ]
+    J0 = 2.0 * jnp.eye(3, dtype=dtype)
+    h0 = jnp.asarray(0.3, dtype)
+    sc = SO3SepticScheme()
+    hess = lambda f: jax.jacfwd(jax.jacfwd(f))  # noqa: E731
+
+    @functools.partial(jax.jit, compiler_options=sj.compiler_options(optimize=False))
+    @functools.partial(jax.vmap, in_axes=(0, 0, 0, 0, None, None))
+    def both(R, w, a, b, J, h):
+        metric = RotationMetric(J, isotropic=True)
+        U = jnp.linalg.cholesky(J)
+
+        def at(x):
+            return sc.retract_local((R, w, a, b), x.reshape(2, 12)), HermiteData(h)
+
+        def res(x):
+            return sc.element_residual(*at(x), metric, U)
+
+        def en(x):
+            return sc.element_energy(*at(x), metric)
+
+        x0 = jnp.zeros(24, dtype)
+        ref = (res(x0), jax.jacfwd(res)(x0), en(x0), jax.grad(en)(x0), hess(en)(x0))
+        local, d = (R, w, a, b), HermiteData(h)
+        ours = sc.residual_jacobian(local, d, metric, U)[::-1]
+        return (*ours, *sc.energy_hessian(local, d, metric)), ref
+
+    ours, ref = both(R, *rates, J0, h0)
+    for name, a, b in zip(("r", "J", "e", "g", "H"), ours, ref, strict=True):
+        scale = max(1.0, float(jnp.max(jnp.abs(b))))
+        np.testing.assert_allclose(a, b, atol=1e-9 * scale, err_msg=name)
     np.testing.assert_allclose(jnp.sum(ours[0] ** 2, -1), ours[2], rtol=1e-9)
 
 

@@ -130,10 +130,12 @@ def _bernoulli(n):
     return B
 
 
-def test_coef_k_and_three_derivatives_match_the_series(dtype):
+def test_coef_k_and_its_derivatives_match_the_series(dtype):
     # k(s) = (1 − (θ/2)cot(θ/2))/θ² = Σ_j B_{2j+2}/(2j+2)! (−s)^j; its
     # derivatives from the rational rule k' = (1 − 12k + 4sk²)/(8s) above its
-    # switch, its Taylor polynomial below (radius 4π²: θ ≤ 4 here).
+    # switch, its Taylor polynomial below (radius 4π²: θ ≤ 4 here). Nested
+    # autodiff of coef_k through the third derivative; coef_k_derivatives
+    # (and its own derivative, the next order) through the fourth.
     B = _bernoulli(130)
     w = lambda j: B[2 * j + 2] / factorial(2 * j + 2)  # noqa: E731
     s = [x for x in S if x <= 16.1]
@@ -142,30 +144,26 @@ def test_coef_k_and_three_derivatives_match_the_series(dtype):
     # (Autodiff of the trigonometric formula lost 6e-6 of the third
     # derivative in float64, 1e-4 of the second in float32.)
     tol = [5e-14, 1e-13, 5e-12, 3e-10] if f64 else [5e-7, 3e-6, 3e-5, None]
+    tol_rule = [5e-14, 1e-13, 1e-14, 1e-14, 2e-14] if f64 else [5e-7] * 3 + [3e-6, 1e-5]
+    listed = tl.coef_k_derivatives(x, 4)
+    grad_of_list = jax.vmap(jax.grad(lambda t: tl.coef_k_derivatives(t, 3)[3]))(x)
     f = tl.coef_k
-    for order in range(4):
-        if tol[order] is not None:
-            ref = np.array(
-                [
-                    _series(w, float(v), order, terms=60)
-                    for v in np.asarray(x, np.float64)
-                ]
-            )
-            got = [np.asarray(jax.vmap(f)(x), np.float64)]
-            if order <= 2:  # the same values without nested differentiation
-                got.append(np.asarray(tl.coef_k_derivatives(x, 2)[order], np.float64))
-            for g in got:
-                err = np.abs(g - ref) / np.abs(ref)
-                assert np.all(np.isfinite(g)), order
-                assert np.max(err) < tol[order], (
-                    order,
-                    s[int(np.argmax(err))],
-                    np.max(err),
-                )
+    for order in range(5):
+        ref = np.array(
+            [_series(w, float(v), order, terms=60) for v in np.asarray(x, np.float64)]
+        )
+        got = [(np.asarray(listed[order], np.float64), tol_rule[order])]
+        if order < 4 and tol[order] is not None:
+            got.append((np.asarray(jax.vmap(f)(x), np.float64), tol[order]))
+        if order == 4:
+            got.append((np.asarray(grad_of_list, np.float64), tol_rule[order]))
+        for g, t in got:
+            err = np.abs(g - ref) / np.abs(ref)
+            assert np.all(np.isfinite(g)), order
+            assert np.max(err) < t, (order, s[int(np.argmax(err))], np.max(err))
         f = jax.grad(f)
-    full = tl.coef_k_derivatives(x, 2)  # the lower orders alone: the same values
-    for order in (0, 1):
-        for a, b in zip(tl.coef_k_derivatives(x, order), full, strict=False):
+    for order in range(4):  # the lower orders alone: the same values
+        for a, b in zip(tl.coef_k_derivatives(x, order), listed, strict=False):
             np.testing.assert_array_equal(a, b)
-    with pytest.raises(ValueError, match="order must be 0, 1 or 2"):
-        tl.coef_k_derivatives(x, 3)
+    with pytest.raises(ValueError, match="order must be an int >= 0"):
+        tl.coef_k_derivatives(x, -1)

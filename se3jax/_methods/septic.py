@@ -26,6 +26,9 @@ the twist and rates incremented (the solvers' step also transports them, see
 
 from __future__ import annotations
 
+import functools
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -101,17 +104,30 @@ def septic_coeffs(start, end, h):
     return jnp.concatenate([jnp.stack([p0, v0, 0.5 * a0, j0 / 6], -2), u / hk], -2)
 
 
+@functools.cache
+def _derivative_basis(x: tuple[float, ...], degree: int) -> np.ndarray:
+    # B[d, q, j] = j!/(j−d)! x_q^(j−d): the d-th derivative of Σ uⱼ xʲ at x_q.
+    xq = np.asarray(x, float)[:, None]
+    j = np.arange(degree + 1)
+    B = np.zeros((4, xq.shape[0], degree + 1))
+    for d in range(4):
+        fall = np.array([math.perm(int(i), d) for i in j], float)
+        B[d] = np.where(j >= d, fall * xq ** np.maximum(j - d, 0), 0.0)
+    return B
+
+
 def chart_derivatives(c, h, x):
-    """ξ, ξ̇, ξ̈, ξ⃛ of ``Σ cⱼ sʲ`` (``c``: ``(D, d)``) at ``s = h x``, ``(q, d)`` each."""
-    s = (h * jnp.asarray(x, h.dtype))[:, None]
-    out = []
-    for _ in range(4):  # Horner on the coefficients, then differentiate them
-        v = c[-1]
-        for cj in c[-2::-1]:
-            v = cj + s * v
-        out.append(v)
-        c = c[1:] * jnp.arange(1, c.shape[0], dtype=h.dtype)[:, None]
-    return tuple(out)
+    """ξ, ξ̇, ξ̈, ξ⃛ of ``Σ cⱼ sʲ`` (``c``: ``(D, d)``) at ``s = h x``, ``(q, d)`` each.
+
+    One product with a constant basis in the unit variable (``uⱼ = cⱼ hʲ``,
+    the d-th derivative in s is ``h⁻ᵈ`` times that in x): a single small
+    matrix product rather than four Horner chains, also under differentiation.
+    """
+    D = c.shape[-2]
+    B = jnp.asarray(_derivative_basis(tuple(float(v) for v in x), D - 1), h.dtype)
+    hp = h ** jnp.arange(D, dtype=h.dtype)
+    v = jnp.einsum("aqj,jd->aqd", B, c * hp[:, None])
+    return tuple(v[d] / h**d for d in range(4))
 
 
 def end_rates(delta, V1, A1, B1):

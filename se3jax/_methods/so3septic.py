@@ -36,7 +36,14 @@ from se3jax._methods.septic import (
 )
 from se3jax._methods.so3hermite import RotationMetric, SO3HermiteScheme
 from se3jax._methods.so3quintic import SO3QuinticScheme
-from se3jax.lie.phi import cross, jr_series, rotate, so3_chart_rates, so3_exp_apply
+from se3jax.lie.phi import (
+    cross,
+    jr_series,
+    rotate,
+    so3_chart_rates,
+    so3_exp_apply,
+    so3_relative_log_quadratic,
+)
 from se3jax.lie.so3 import so3_exp, so3_log
 
 __all__ = ["SO3SepticScheme"]
@@ -47,9 +54,11 @@ def _rate_jerk(xi, dxi, ddxi, dddxi):
     return jr_series([xi, dxi, ddxi], [dxi, ddxi, dddxi])
 
 
-def _coefficients(R, w, a, b, h):
-    # (E, 8, 3) septic coefficients of ξ on every step (c₀ = 0), R ... b per node.
-    delta = so3_log(jnp.swapaxes(R[:-1], -1, -2) @ R[1:])
+def _coefficients(R, w, a, b, h, delta=None):
+    # (E, 8, 3) septic coefficients of ξ on every step (c₀ = 0), R ... b per
+    # node; delta, log(R_kᵀR_{k+1}), where the caller has it.
+    if delta is None:
+        delta = so3_log(jnp.swapaxes(R[:-1], -1, -2) @ R[1:])
     end = (delta, *so3_chart_rates(delta, w[1:], a[1:], b[1:]))
     w0, a0 = w[:-1], a[:-1]
     start = (jnp.zeros_like(delta), w0, a0, b[:-1] + 0.5 * cross(w0, a0))
@@ -91,11 +100,23 @@ class SO3SepticScheme:
     windows_vector = staticmethod(SO3HermiteScheme.windows_vector)
 
     # -- one element ---------------------------------------------------------
-    def _jerk(self, local, h, metric: RotationMetric):
+    def _jerk(self, local, h, metric: RotationMetric, delta=None):
         """Covariant jerk and exp-map coordinates at the quadrature points, ``(q, 3)``."""
-        c = _coefficients(*local, h[None])[0]  # local: nodes k, k+1
+        c = _coefficients(*local, h[None], delta)[0]  # local: nodes k, k+1
         derivs = chart_derivatives(c, h, self.x)
         return metric.covariant_jerk(*_rate_jerk(*derivs)), derivs[0]
+
+    def _jerk_near(self, local, x, h, metric: RotationMetric):
+        """:meth:`_jerk` after the node increments ``x`` ``(2, 12)``, to second order at 0.
+
+        :meth:`retract_local` with ``Δ`` from
+        :func:`~se3jax.lie.phi.so3_relative_log_quadratic`: the same value,
+        gradient and Hessian at ``x = 0``, and no logarithm differentiated.
+        """
+        R = local[0]
+        delta = so3_relative_log_quadratic(R[0], R[1], x[0, :3], x[1, :3])
+        rates = [r + x[:, 3 * i + 3 : 3 * i + 6] for i, r in enumerate(local[1:])]
+        return self._jerk((R, *rates), h, metric, delta[None])
 
     def element_energy(self, local, d: HermiteData, metric) -> Float[Array, ""]:
         J, _ = self._jerk(local, d.h, metric)
@@ -109,11 +130,32 @@ class SO3SepticScheme:
         r = rotate(local[0][0], r).reshape(-1)
         return r if d.on is None else d.on * r
 
+    def residual_jacobian(self, local, d: HermiteData, metric, U):
+        """Residual and its Jacobian in the node increments at x = 0 (``(3q, 24)``, ``(3q,)``).
+
+        Forward mode through :meth:`element_residual` after :meth:`retract_local`
+        (tested), with the chart's logarithm and the base rotation
+        ``R₀ exp(δ₀)`` replaced by their expansions at x = 0
+        (:meth:`_jerk_near`, ``R₀(I + δ̂₀)``): the same Jacobian.
+        """
+        wq = jnp.sqrt(d.h * jnp.asarray(self.w, d.h.dtype))[:, None]
+
+        def res(x):
+            x = x.reshape(2, 12)
+            J, xi = self._jerk_near(local, x, d.h, metric)
+            r = wq * so3_exp_apply(xi, jnp.einsum("ji,qj->qi", U, J))
+            r = rotate(local[0][0], r + cross(x[0, :3], r)).reshape(-1)
+            return r, r
+
+        Jx, r = jax.jacfwd(res, has_aux=True)(jnp.zeros(24, d.h.dtype))
+        return (Jx, r) if d.on is None else (d.on * Jx, d.on * r)
+
     def energy_hessian(self, local, d: HermiteData, metric, mixed: bool = False):
         """Energy, gradient and exact Hessian in the node increments x, at x = 0.
 
-        Forward over forward mode through the element (a smaller program than
-        ``jax.hessian``'s reverse pass). With ``mixed`` (isotropic J only,
+        Forward over forward mode through the element after the increments,
+        to second order (:meth:`_jerk_near`: no logarithm differentiated; a
+        smaller program than ``jax.hessian``'s reverse pass). With ``mixed`` (isotropic J only,
         :meth:`has_mixed_terms`) also the gradient's derivatives in the step
         length and in J, from the element's scaling: the same curve at
         ``h/λ`` with rates ``(λω, λ²ω̇, λ³ω̈)`` has λ⁵ times the energy, so
@@ -128,12 +170,11 @@ class SO3SepticScheme:
             ``(∂g/∂h, ∂g/∂J)``, ``(24,)`` and ``(24, 9)`` (J row-major).
         """
         h = d.h
-        plain = HermiteData(h)
+        wq = h * jnp.asarray(self.w, h.dtype)
 
         def en(x):
-            return self.element_energy(
-                self.retract_local(local, x.reshape(2, 12)), plain, metric
-            )
+            J, _ = self._jerk_near(local, x.reshape(2, 12), h, metric)
+            return jnp.sum(wq * metric.inner(J, J))
 
         x0 = jnp.zeros(24, h.dtype)
         H, g = jax.jacfwd(lambda x: (jax.jacfwd(en)(x),) * 2, has_aux=True)(x0)

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from se3jax.lie import taylor as tl
+from se3jax.lie.so3 import so3_log
 
 __all__ = [
     "chart_rates",
@@ -33,6 +34,7 @@ __all__ = [
     "rotate",
     "so3_chart_rates",
     "so3_exp_apply",
+    "so3_relative_log_quadratic",
     "twist_and_rate",
     "twist_rate_jerk",
 ]
@@ -271,6 +273,35 @@ def so3_chart_rates(xi: _V3, *rates: _V3) -> tuple[_V3, ...]:
         q.append(_leibniz_cross_at(w, p, j))
         w.append(x[j] + 0.5 * p[j] + _leibniz_at(jnp.multiply, kd, q, j))
     return tuple(w[1:])
+
+
+def so3_relative_log_quadratic(
+    R0: Float[Array, "*b 3 3"], R1: Float[Array, "*b 3 3"], d0: _V3, d1: _V3
+) -> _V3:
+    """``log((R₀ exp δ₀)ᵀ R₁ exp δ₁)`` to second order in ``(δ₀, δ₁)`` at 0.
+
+    A quadratic polynomial in the increments with the same value, gradient
+    and Hessian there as the logarithm, for derivatives of an element at its
+    nodes without differentiating the logarithm. With ``M = R₀ᵀR₁`` and
+    ``Δ = log M``: ``exp(−δ₀)M = M exp(−Mᵀδ₀)``, so the argument is
+    ``exp(Δ) exp(η)`` with ``η = a + b + ½ a × b`` (BCH to second order,
+    ``a = −Mᵀδ₀``, ``b = δ₁``), and ``s ↦ log(exp(Δ) exp(sη))`` has the
+    constant body rate η: its first two derivatives at 0 are
+    :func:`so3_chart_rates` ``(Δ, η, 0)``.
+
+    Args:
+        R0, R1: ``(..., 3, 3)`` rotations.
+        d0, d1: ``(..., 3)`` increments.
+
+    Returns:
+        ``(..., 3)``; exact where ``d0 = d1 = 0`` (then ``log(R₀ᵀR₁)``).
+    """
+    M = jnp.swapaxes(R0, -1, -2) @ R1
+    delta = so3_log(M)
+    a = -jnp.einsum("...ji,...j->...i", M, d0)
+    eta = a + d1 + 0.5 * cross(a, d1)
+    r1, r2 = so3_chart_rates(delta, eta, jnp.zeros_like(eta))
+    return delta + r1 + 0.5 * r2
 
 
 def chart_rates(xi: _V6, *rates: _V6) -> tuple[_V6, ...]:

@@ -148,38 +148,71 @@ def _coef_k_jvp(primals, tangents):
     return k, jnp.where(small, _poly(t2, slope), direct) * dt2
 
 
-def coef_k_derivatives(t2: Float[Array, "*b"], order: int) -> list[Array]:
-    """``[k, k', …]``: :func:`coef_k` and its derivatives in θ² up to ``order`` ≤ 2.
+@functools.cache
+def _k_series_derivative(order: int, f64: bool) -> tuple[float, ...]:
+    # The Taylor polynomial of k⁽ⁿ⁾: term by term, from enough terms that the
+    # derivative is exact to rounding below the switch.
+    coefs = _k_series(((12 if order < 2 else 17) if f64 else 8) + order)
+    return tuple(math.perm(j, order) * c for j, c in enumerate(coefs) if j >= order)
 
-    The values of ``coef_k``'s own derivative rule (its Taylor polynomial
-    below the switch, the rational rule above) and of that rule's
-    derivative, ``k'' = (4k² + 8θ²kk' − 20k') / (8θ²)``, without tracing the
-    rule through nested forward mode. Differentiable (double ``where``).
+
+def _k_switch(dtype, order: int) -> float:
+    # Where k⁽ⁿ⁾ leaves its series for the rational rule: the rule loses about
+    # 90/θ² per order, so from the second derivative on it starts at θ = 2.
+    return _k_slope(dtype)[0] if order < 2 else 4.0
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+def coef_k_derivatives(t2: Float[Array, "*b"], order: int) -> list[Array]:
+    """``[k, k', …, k⁽ᵒʳᵈᵉʳ⁾]``: :func:`coef_k` and its derivatives in θ².
+
+    Below a switch each derivative's Taylor polynomial; above it the rational
+    rule that coef_k's own derivative follows, ``8s k' = 1 − 12k + 4s k²``
+    (``s = θ²``), differentiated n times:
+    ``8s k⁽ⁿ⁺¹⁾ = −(12 + 8n) k⁽ⁿ⁾ + 4s (k²)⁽ⁿ⁾ + 4n (k²)⁽ⁿ⁻¹⁾``. The rule
+    loses about 90/θ² per order to cancellation, so from the second
+    derivative on the switch is at θ = 2 (exact to rounding through the
+    fourth, tested against the Bernoulli series). Never the trigonometry.
+    Differentiable to any order (a ``custom_jvp``: the derivative of the
+    list is the next longer list's tail, one more order, not the rule traced
+    through nested forward mode); the double ``where`` keeps it grad-safe.
 
     Args:
         t2: θ², any shape.
-        order: the highest derivative, 0, 1 or 2 (static).
+        order: the highest derivative, an int ≥ 0 (static).
 
     Returns:
         ``order + 1`` arrays of ``t2``'s shape.
 
     Raises:
-        ValueError: for another ``order``.
+        ValueError: for a negative or non-integer ``order``.
     """
-    if not 0 <= order <= 2:
-        raise ValueError(f"coef_k_derivatives: order must be 0, 1 or 2, got {order}")
+    if not isinstance(order, int) or order < 0:
+        raise ValueError(
+            f"coef_k_derivatives: order must be an int >= 0, got {order!r}"
+        )
     k = coef_k(t2)
-    if order == 0:
-        return [k]
-    switch, slope = _k_slope(t2.dtype)
-    small = t2 < switch
-    s = jnp.where(small, jnp.ones_like(t2), t2)  # the rational branch's safe θ²
-    k1 = jnp.where(small, _poly(t2, slope), (1 - 12 * k + 4 * s * k * k) / (8 * s))
-    if order == 1:
-        return [k, k1]
-    curvature = tuple(j * c for j, c in enumerate(slope) if j)
-    k2 = (4 * k * k + 8 * s * k * k1 - 20 * k1) / (8 * s)
-    return [k, k1, jnp.where(small, _poly(t2, curvature), k2)]
+    f64 = jnp.finfo(t2.dtype).bits >= 64
+    s = jnp.where(t2 < 1.0, jnp.ones_like(t2), t2)  # safe θ² below every switch
+    ks, sq = [k], [k * k]  # k⁽ʲ⁾ and (k²)⁽ʲ⁾ on the rational branch
+    out = [k]
+    for n in range(order):
+        rhs = -(12 + 8 * n) * ks[n] + 4 * s * sq[n]
+        rhs = rhs + (1 if n == 0 else 4 * n * sq[n - 1])
+        ks.append(rhs / (8 * s))
+        m = n + 1
+        if m < order:
+            sq.append(sum(math.comb(m, i) * ks[i] * ks[m - i] for i in range(m + 1)))
+        small = t2 < _k_switch(t2.dtype, m)
+        out.append(jnp.where(small, _poly(t2, _k_series_derivative(m, f64)), ks[m]))
+    return out
+
+
+@coef_k_derivatives.defjvp
+def _coef_k_derivatives_jvp(order, primals, tangents):
+    (t2,), (dt2,) = primals, tangents
+    ks = coef_k_derivatives(t2, order + 1)
+    return ks[:-1], [kd * dt2 for kd in ks[1:]]
 
 
 # -- the family, evaluated together (module docstring) ------------------------
