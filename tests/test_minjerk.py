@@ -18,6 +18,7 @@ from gradcheck import assert_matches_fd, fd5
 from helpers import paper_keyframes, random_keyframes
 
 import se3jax as sj
+from se3jax._methods.hermite import HermiteData
 from se3jax._methods.minaccel import node_times
 from se3jax._methods.septic import SepticScheme
 from se3jax.lie.phi import dexp_apply, dexp_series, twist_and_rate, twist_rate_jerk
@@ -148,6 +149,60 @@ def test_series_match_nested_forward_mode_and_are_grad_safe(angle):
 
 
 # -- the elements ------------------------------------------------------------------
+
+
+def test_septic_element_derivatives_are_autodiff():
+    # The SE(3) element's Jacobian and Hessian take the chart's logarithm to
+    # second order (lie.phi.relative_log_quadratic); against forward mode
+    # through the element after the retraction with the exact logarithm, on
+    # a generic element and one near π, under a coupled W.
+    dtype = jnp.float64
+    key = jax.random.split(jax.random.PRNGKey(6), 5)
+    angle = jnp.array([0.7, 3.0], dtype)[:, None]
+    axis = jax.random.normal(key[0], (2, 3), dtype)
+    axis = angle * axis / jnp.linalg.norm(axis, axis=-1, keepdims=True)
+    rel = jnp.concatenate([axis, jnp.ones_like(axis)], -1)
+    g0 = sj.lie.exp(jax.random.normal(key[1], (2, 6), dtype))
+    g = jnp.stack([g0, g0 @ sj.lie.exp(rel)], 1)  # (2 elements, 2 nodes, 4, 4)
+    rates = [jax.random.normal(k, (2, 2, 6), dtype) for k in key[2:5]]
+    L = jnp.eye(6, dtype=dtype) + 0.2 * jnp.tril(jnp.ones((6, 6), dtype), -1)
+    metric = sj.LeftInvariant(L @ L.T)
+    U = jnp.linalg.cholesky(metric.W)
+    sc = SepticScheme()
+    h = jnp.asarray(0.3, dtype)
+    v = jax.random.normal(key[0], (48,), dtype)  # a random direction
+
+    @functools.partial(jax.jit, compiler_options=sj.compiler_options(optimize=False))
+    @jax.vmap
+    def both(g, V, A, B):
+        # The reference along v (a random direction detects any error in
+        # J, g or the symmetric H): r, Jv, e, g·v and vᵀHv by nested jvp.
+        d = HermiteData(h)
+
+        def at(x):
+            return sc.retract_local((g, V, A, B), x.reshape(2, 24)), d
+
+        def res(x):
+            return sc.element_residual(*at(x), metric, U)
+
+        def en(x):
+            return sc.element_energy(*at(x), metric)
+
+        def den(x):
+            return jax.jvp(en, (x,), (v,))[1]
+
+        x0 = jnp.zeros(48, dtype)
+        r, Jv = jax.jvp(res, (x0,), (v,))
+        (e, gv), (_, vHv) = jax.jvp(lambda x: (en(x), den(x)), (x0,), (v,))
+        Jx, r_ours = sc.residual_jacobian((g, V, A, B), d, metric, U)
+        e_ours, g_ours, H = sc.energy_hessian((g, V, A, B), d, metric)
+        ours = (r_ours, Jx @ v, e_ours, g_ours @ v, v @ H @ v)
+        return ours, (r, Jv, e, gv, vHv)
+
+    ours, ref = both(g, *rates)
+    for name, a, b in zip(("r", "Jv", "e", "g·v", "vᵀHv"), ours, ref, strict=True):
+        scale = max(1.0, float(jnp.max(jnp.abs(b))))
+        np.testing.assert_allclose(a, b, atol=1e-9 * scale, err_msg=name)
 
 
 def test_element_has_the_node_data_at_both_ends():

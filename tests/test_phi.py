@@ -132,32 +132,44 @@ def test_chart_rates_broadcast():
 
 
 @jax.jit
-def _relative_log_derivatives(R0, R1, probe):
-    # Value, gradient and Hessian at 0 of probe · log, exact and quadratic.
-    def exact(x):
+def _relative_log_derivatives(g0, g1, probe):
+    # Value, gradient and Hessian at 0 of probe · log, exact and quadratic:
+    # SO(3) (the rotation blocks, probe[:3]) and SE(3).
+    R0, R1 = g0[:3, :3], g1[:3, :3]
+
+    def exact3(x):
         moved = jnp.swapaxes(R0 @ L.so3_exp(x[:3]), -1, -2) @ (R1 @ L.so3_exp(x[3:]))
-        return probe @ L.so3_log(moved)
+        return probe[:3] @ L.so3_log(moved)
 
-    def model(x):
-        return probe @ P.so3_relative_log_quadratic(R0, R1, x[:3], x[3:])
+    def model3(x):
+        return probe[:3] @ P.so3_relative_log_quadratic(R0, R1, x[:3], x[3:])
 
-    x0 = jnp.zeros(6, probe.dtype)
-    return [
-        [f(g)(x0) for f in (lambda f: f, jax.grad, _hessian)] for g in (exact, model)
-    ]
+    def exact6(x):
+        return probe @ L.log(L.inverse(g0 @ L.exp(x[:6])) @ (g1 @ L.exp(x[6:])))
+
+    def model6(x):
+        return probe @ P.relative_log_quadratic(g0, g1, x[:6], x[6:])
+
+    out = []
+    for exact, model, n in ((exact3, model3, 6), (exact6, model6, 12)):
+        x0 = jnp.zeros(n, probe.dtype)
+        for f in (lambda f: f, jax.grad, _hessian):
+            out.append((f(exact)(x0), f(model)(x0)))
+    return out
 
 
 @pytest.mark.parametrize("theta", [0.0, 1e-7, 0.9, 2.5, np.pi - 1e-3])
 def test_relative_log_quadratic_has_the_logarithms_derivatives(theta, dtype):
     # Value, gradient and Hessian in (δ₀, δ₁) at 0 against autodiff through
-    # so3_log of the moved rotations, from Δ = 0 to near π.
+    # the logarithm of the moved poses, SO(3) and SE(3), from Δ = 0 to near π.
     rng = np.random.default_rng(15)
     axis = rng.normal(size=3)
-    R0 = L.so3_exp(jnp.asarray(rng.normal(size=3), dtype))
-    R1 = R0 @ L.so3_exp(jnp.asarray(theta * axis / np.linalg.norm(axis), dtype))
-    probe = jnp.asarray(rng.normal(size=3), dtype)
+    rel = np.concatenate([theta * axis / np.linalg.norm(axis), rng.normal(size=3)])
+    g0 = L.exp(jnp.asarray(rng.normal(size=6), dtype))
+    g1 = g0 @ L.exp(jnp.asarray(rel, dtype))
+    probe = jnp.asarray(rng.normal(size=6), dtype)
     t = tol(dtype, 1e-10, 1e-4)
-    for want, got in zip(*_relative_log_derivatives(R0, R1, probe), strict=True):
+    for want, got in _relative_log_derivatives(g0, g1, probe):
         assert got.dtype == dtype and np.isfinite(got).all()
         np.testing.assert_allclose(
             got, want, rtol=t, atol=t * (1 + float(jnp.abs(want).max()))

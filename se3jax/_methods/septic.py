@@ -47,11 +47,13 @@ from se3jax._model.ragged import num_valid
 from se3jax._model.trajectory import Trajectory
 from se3jax.lie.phi import (
     chart_rates,
+    relative_log_quadratic,
     rotate,
     so3_exp_apply,
     twist_rate_jerk,
 )
 from se3jax.lie.se3 import exp, inverse, log
+from se3jax.lie.so3 import skew
 
 __all__ = [
     "SepticScheme",
@@ -206,15 +208,28 @@ class SepticScheme:
     windows_vector = staticmethod(QuinticScheme.windows_vector)
 
     # -- one element ---------------------------------------------------------
-    def _jerk(self, local, h, metric: Metric):
+    def _jerk(self, local, h, metric: Metric, delta=None):
         """Covariant jerk and exp-map coordinates at the quadrature points, ``(q, 6)``."""
         g, V, A, B = local
-        delta = log(inverse(g[0]) @ g[1])
+        if delta is None:
+            delta = log(inverse(g[0]) @ g[1])
         end = (delta, *end_rates(delta, V[1], A[1], B[1]))
         start = (jnp.zeros_like(delta), V[0], A[0], start_jerk(V[0], A[0], B[0]))
         derivs = chart_derivatives(septic_coeffs(start, end, h), h, self.x)
         J = metric.covariant_jerk(*twist_rate_jerk(*derivs))
         return J, derivs[0]
+
+    def _jerk_near(self, local, x, h, metric: Metric):
+        """:meth:`_jerk` after the node increments ``x`` ``(2, 24)``, to second order at 0.
+
+        :meth:`retract_local` with ``Δ`` from
+        :func:`~se3jax.lie.phi.relative_log_quadratic`: the same value,
+        gradient and Hessian at ``x = 0``, and no logarithm differentiated.
+        """
+        g = local[0]
+        delta = relative_log_quadratic(g[0], g[1], x[0, :6], x[1, :6])
+        rates = [r + x[:, 6 * i + 6 : 6 * i + 12] for i, r in enumerate(local[1:])]
+        return self._jerk((g, *rates), h, metric, delta)
 
     def element_energy(self, local, d: HermiteData, metric: Metric) -> Float[Array, ""]:
         J, _ = self._jerk(local, d.h, metric)
@@ -225,7 +240,11 @@ class SepticScheme:
         self, local, d: HermiteData, metric: Metric, U
     ) -> Float[Array, " m"]:
         J, xi = self._jerk(local, d.h, metric)
-        R0 = local[0][0, :3, :3]
+        r = self._weighted(J, xi, local[0][0, :3, :3], d.h, U).reshape(-1)
+        return r if d.on is None else d.on * r
+
+    def _weighted(self, J, xi, R0, h, U):
+        # √(w h) blockdiag(R, R) Uᵀ J at the quadrature points, (q, 6).
         r = jnp.einsum("ji,qj->qi", U, J)  # Uᵀ J
         r = jnp.concatenate(
             [
@@ -234,17 +253,37 @@ class SepticScheme:
             ],
             -1,
         )
-        w = jnp.sqrt(d.h * jnp.asarray(self.w, d.h.dtype))
-        r = (w[:, None] * r).reshape(-1)
-        return r if d.on is None else d.on * r
+        return jnp.sqrt(h * jnp.asarray(self.w, h.dtype))[:, None] * r
+
+    def residual_jacobian(self, local, d: HermiteData, metric: Metric, U):
+        """Residual and its Jacobian in the node increments at x = 0 (``(6q, 48)``, ``(6q,)``).
+
+        Forward mode through :meth:`element_residual` after :meth:`retract_local`
+        (tested), with the chart's logarithm and the base rotation replaced by
+        their expansions at x = 0 (:meth:`_jerk_near`, ``R₀(I + δ̂_ω)``): the
+        same Jacobian.
+        """
+        R0 = local[0][0, :3, :3]
+
+        def res(x):
+            x = x.reshape(2, 24)
+            J, xi = self._jerk_near(local, x, d.h, metric)
+            R = R0 + R0 @ skew(x[0, :3])
+            r = self._weighted(J, xi, R, d.h, U).reshape(-1)
+            return r, r
+
+        Jx, r = jax.jacfwd(res, has_aux=True)(jnp.zeros(48, d.h.dtype))
+        return (Jx, r) if d.on is None else (d.on * Jx, d.on * r)
 
     def energy_hessian(
         self, local, d: HermiteData, metric: Metric, mixed: bool = False
     ):
         """Energy, gradient and exact Hessian in the node increments x, at x = 0.
 
-        Forward over forward mode through the element (a smaller program than
-        ``jax.hessian``'s reverse pass); no mixed terms (:meth:`has_mixed_terms`).
+        Forward over forward mode through the element after the increments,
+        to second order (:meth:`_jerk_near`: no logarithm differentiated; a
+        smaller program than ``jax.hessian``'s reverse pass); no mixed terms
+        (:meth:`has_mixed_terms`).
 
         Returns:
             ``(e, g, H)``: ``()``, ``(48,)``, ``(48, 48)``, variables ordered
@@ -252,12 +291,11 @@ class SepticScheme:
         """
         if mixed:
             raise ValueError("SepticScheme.energy_hessian: no mixed terms")
-        plain = HermiteData(d.h)
+        wq = d.h * jnp.asarray(self.w, d.h.dtype)
 
         def en(x):
-            return self.element_energy(
-                self.retract_local(local, x.reshape(2, 24)), plain, metric
-            )
+            J, _ = self._jerk_near(local, x.reshape(2, 24), d.h, metric)
+            return jnp.sum(wq * metric.inner(J, J))
 
         x0 = jnp.zeros(48, d.h.dtype)
         H, g = jax.jacfwd(lambda x: (jax.jacfwd(en)(x),) * 2, has_aux=True)(x0)

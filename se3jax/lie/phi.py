@@ -22,7 +22,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from se3jax.lie import taylor as tl
-from se3jax.lie.so3 import so3_log
+from se3jax.lie.so3 import skew, so3_log
 
 __all__ = [
     "chart_rates",
@@ -31,6 +31,7 @@ __all__ = [
     "dexp_inv_apply",
     "dexp_series",
     "jr_series",
+    "relative_log_quadratic",
     "rotate",
     "so3_chart_rates",
     "so3_exp_apply",
@@ -302,6 +303,34 @@ def so3_relative_log_quadratic(
     eta = a + d1 + 0.5 * cross(a, d1)
     r1, r2 = so3_chart_rates(delta, eta, jnp.zeros_like(eta))
     return delta + r1 + 0.5 * r2
+
+
+def relative_log_quadratic(
+    g0: Float[Array, "*b 4 4"], g1: Float[Array, "*b 4 4"], d0: _V6, d1: _V6
+) -> _V6:
+    """``log((g₀ exp δ₀)⁻¹ g₁ exp δ₁)`` on SE(3) to second order in ``(δ₀, δ₁)`` at 0.
+
+    :func:`so3_relative_log_quadratic` over the dual numbers (a pose
+    ``(R, p)`` is ``R + ε p̂R``, a twist ``(ω, v)`` is ``ω + εv``, and
+    products, inverses, exp and log extend): the translational part is its
+    forward derivative along ``(p̂₀R₀, p̂₁R₁, v₀, v₁)``, which keeps the
+    second-order terms (the dual part is linear in the translations).
+
+    Args:
+        g0, g1: ``(..., 4, 4)`` poses.
+        d0, d1: ``(..., 6)`` twist increments ``(ω, v)``.
+
+    Returns:
+        ``(..., 6)``; exact where ``d0 = d1 = 0`` (then ``log(g₀⁻¹g₁)``).
+    """
+    R0, R1 = g0[..., :3, :3], g1[..., :3, :3]
+    dR0, dR1 = skew(g0[..., :3, 3]) @ R0, skew(g1[..., :3, 3]) @ R1
+    w, v = jax.jvp(
+        so3_relative_log_quadratic,
+        (R0, R1, d0[..., :3], d1[..., :3]),
+        (dR0, dR1, d0[..., 3:], d1[..., 3:]),
+    )
+    return jnp.concatenate([w, v], -1)
 
 
 def chart_rates(xi: _V6, *rates: _V6) -> tuple[_V6, ...]:
