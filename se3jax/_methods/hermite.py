@@ -72,6 +72,22 @@ def finish_rows(J, r, z, R0, w, on):
     return J, r
 
 
+def forward_hessian(f, x0):
+    """``(f(x₀), ∇f(x₀), ∇²f(x₀))`` of a scalar f by forward over forward mode, one trace.
+
+    The gradient's tangents carry the value as their (unbatched) primal, so
+    f is traced once, not a second time for the value.
+    """
+    basis = jnp.eye(x0.shape[0], dtype=x0.dtype)
+
+    def value_and_grad(x):
+        e, g = jax.vmap(lambda v: jax.jvp(f, (x,), (v,)))(basis)
+        return g, (g, e[0])
+
+    H, (g, e) = jax.jacfwd(value_and_grad, has_aux=True)(x0)
+    return e, g, H
+
+
 def gauss_legendre(points: int):
     """``(x, w)``: Gauss–Legendre nodes and weights on [0, 1] (numpy, static)."""
     x, w = np.polynomial.legendre.leggauss(points)

@@ -37,6 +37,7 @@ from jaxtyping import Array, Float
 from se3jax._methods.hermite import (
     HermiteData,
     HermiteScheme,
+    forward_hessian,
     gauss_legendre,
     last_node,
     with_free_rates,
@@ -297,10 +298,9 @@ class SepticScheme:
             J, _ = self._jerk_near(local, x.reshape(2, 24), d.h, metric)
             return jnp.sum(wq * metric.inner(J, J))
 
-        x0 = jnp.zeros(48, d.h.dtype)
-        H, g = jax.jacfwd(lambda x: (jax.jacfwd(en)(x),) * 2, has_aux=True)(x0)
+        e, g, H = forward_hessian(en, jnp.zeros(48, d.h.dtype))
         on = 1 if d.on is None else d.on
-        return on * en(x0), on * g, on * H
+        return on * e, on * g, on * H
 
     @staticmethod
     def has_mixed_terms(metric) -> bool:

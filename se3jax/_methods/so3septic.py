@@ -24,6 +24,7 @@ from jaxtyping import Array, Float
 from se3jax._methods.hermite import (
     HermiteData,
     HermiteScheme,
+    forward_hessian,
     gauss_legendre,
     last_node,
 )
@@ -176,9 +177,7 @@ class SO3SepticScheme:
             J, _ = self._jerk_near(local, x.reshape(2, 12), h, metric)
             return jnp.sum(wq * metric.inner(J, J))
 
-        x0 = jnp.zeros(24, h.dtype)
-        H, g = jax.jacfwd(lambda x: (jax.jacfwd(en)(x),) * 2, has_aux=True)(x0)
-        e = en(x0)
+        e, g, H = forward_hessian(en, jnp.zeros(24, h.dtype))
         on = 1 if d.on is None else d.on
         if not mixed:
             return on * e, on * g, on * H
