@@ -22,6 +22,7 @@ and columns become identity rows with zero right-hand side.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -490,6 +491,35 @@ class Newton(_BacktrackingDescent):
         return 1e3 * eps * jnp.abs(value)
 
 
+def _batched_with(tree, refs):
+    """``tree`` unchanged, every array leaf made to depend on the values in ``refs``.
+
+    Under ``jax.vmap`` a while loop finds which carries are batched by
+    batching its body again until nothing changes, and once more for the
+    result: a carry that starts unbatched (a counter, an empty linearisation)
+    and becomes batched costs one more trace of the body. A carry that
+    depends on a batched input is batched from the start. The dependency is
+    ``select(p, x, x)``, which XLA folds to ``x``: the compiled program is
+    the same.
+    """
+    floats = [
+        x
+        for x in jax.tree.leaves(refs)
+        if isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jnp.floating)
+    ]
+    if not floats:
+        return tree
+    nan = [jnp.isnan(jnp.ravel(x)[0]) for x in floats]
+    p = functools.reduce(jnp.logical_or, [n | ~n for n in nan])
+
+    def depend(x):
+        if not isinstance(x, jax.Array):
+            return x
+        return jax.lax.select(jnp.broadcast_to(p, x.shape), x, x)
+
+    return jax.tree.map(depend, tree)
+
+
 def iterative_solve(
     solver: _BacktrackingDescent,
     p: Problem,
@@ -513,6 +543,7 @@ def iterative_solve(
         :class:`Linearisation` at ``y``.
     """
     c0 = solver.init(p, y0, num_nodes, history_len)
+    y0, c0 = _batched_with((y0, c0), (y0, p))
 
     def body(carry):
         y, c = carry
