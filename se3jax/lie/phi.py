@@ -15,12 +15,10 @@ Jacobian ``[[J_r, 0], [Q_r, J_r]]``.
 
 from __future__ import annotations
 
-import functools
 import math
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import Array, Float
 
 from se3jax.lie import taylor as tl
@@ -188,17 +186,6 @@ def _leibniz_cross(a, b):
     return out
 
 
-@functools.cache
-def _binomial_weights(K: int) -> np.ndarray:
-    # T[k, i, j] = C(k, i) where i + j = k: the k-th derivative of a product
-    # from the (i, j)-th derivatives of its factors.
-    T = np.zeros((K + 1, K + 1, K + 1))
-    for k in range(K + 1):
-        for i in range(k + 1):
-            T[k, i, k - i] = math.comb(k, i)
-    return T
-
-
 def jr_series(w: list, x: list) -> list:
     """``J_r(w(s)) x(s)`` and its derivatives along a curve (Taylor mode, by hand).
 
@@ -241,22 +228,13 @@ def jr_series(w: list, x: list) -> list:
             f.append(d2 * u[1] * u[1] + d1 * u[2])
         return f
 
+    def mul(a, b):
+        return a * b
+
     wx = _leibniz_cross(w, x)
     wwx = _leibniz_cross(w, wx)
-    # −F₂ wx + F₃ wwx differentiated by the Leibniz rule: every product of a
-    # coefficient's and a vector's derivatives in one broadcast multiply, then
-    # one contraction with the binomial weights (not a product per term).
-    coefs = [-f for f in series(2)] + series(3)  # −F₂⁽ⁱ⁾, F₃⁽ⁱ⁾: (…, 1)
-    vecs = wx + wwx  # (w × x)⁽ʲ⁾, (w × (w × x))⁽ʲ⁾: (…, 3)
-    lead = jnp.broadcast_shapes(*(a.shape[:-1] for a in coefs + vecs))
-    coef = jnp.stack([jnp.broadcast_to(a, (*lead, 1)) for a in coefs])
-    vec = jnp.stack([jnp.broadcast_to(a, (*lead, 3)) for a in vecs])
-    coef = coef.reshape(2, K + 1, *lead, 1)
-    vec = vec.reshape(2, K + 1, *lead, 3)
-    P = coef[:, :, None] * vec[:, None, :]  # (2, K+1, K+1, …, 3)
-    T = jnp.asarray(_binomial_weights(K), P.dtype)  # (K+1, K+1, K+1)
-    terms = jnp.tensordot(T, jnp.sum(P, 0), axes=([1, 2], [0, 1]))
-    return [x[k] + terms[k] for k in range(K + 1)]
+    f2, f3 = _leibniz(mul, series(2), wx), _leibniz(mul, series(3), wwx)
+    return [x[k] - f2[k] + f3[k] for k in range(K + 1)]
 
 
 def so3_chart_rates(xi: _V3, *rates: _V3) -> tuple[_V3, ...]:
