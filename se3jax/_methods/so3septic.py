@@ -126,10 +126,13 @@ class SO3SepticScheme:
 
     def element_residual(self, local, d: HermiteData, metric, U) -> Float[Array, " m"]:
         J, xi = self._jerk(local, d.h, metric)
-        r = so3_exp_apply(xi, jnp.einsum("ji,qj->qi", U, J))
-        r = jnp.sqrt(d.h * jnp.asarray(self.w, d.h.dtype))[:, None] * r
-        r = rotate(local[0][0], r).reshape(-1)
+        r = rotate(local[0][0], self._weighted(J, xi, d.h, U)).reshape(-1)
         return r if d.on is None else d.on * r
+
+    def _weighted(self, J, xi, h, U):
+        # √(w h) exp(ξ) Uᵀ J at the quadrature points (body frame of R₀), (q, 3).
+        r = so3_exp_apply(xi, jnp.einsum("ji,qj->qi", U, J))
+        return jnp.sqrt(h * jnp.asarray(self.w, h.dtype))[:, None] * r
 
     def residual_jacobian(self, local, d: HermiteData, metric, U):
         """Residual and its Jacobian in the node increments at x = 0 (``(3q, 24)``, ``(3q,)``).
@@ -139,12 +142,11 @@ class SO3SepticScheme:
         ``R₀ exp(δ₀)`` replaced by their expansions at x = 0
         (:meth:`_jerk_near`, ``R₀(I + δ̂₀)``): the same Jacobian.
         """
-        wq = jnp.sqrt(d.h * jnp.asarray(self.w, d.h.dtype))[:, None]
 
         def res(x):
             x = x.reshape(2, 12)
             J, xi = self._jerk_near(local, x, d.h, metric)
-            r = wq * so3_exp_apply(xi, jnp.einsum("ji,qj->qi", U, J))
+            r = self._weighted(J, xi, d.h, U)
             r = rotate(local[0][0], r + cross(x[0, :3], r)).reshape(-1)
             return r, r
 
